@@ -1,0 +1,1 @@
+"""HDF5 formats (render shards, descriptor repositories): their readers and writers."""

@@ -1,0 +1,127 @@
+"""Command line: `rgb2cad STAGE ...`. Each stage reads and writes files (docs/cli.md)."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+import click
+
+from rgb2cad import __version__
+
+
+class _TqdmHandler(logging.Handler):
+    """Log lines on stderr that do not tear through a running progress bar."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        from tqdm import tqdm
+
+        try:
+            tqdm.write(self.format(record), file=sys.stderr)
+        except Exception:
+            self.handleError(record)
+
+
+def _setup_logging(verbose: int, quiet: bool) -> None:
+    level = logging.ERROR if quiet else (logging.DEBUG if verbose else logging.INFO)
+    handler = _TqdmHandler()
+    handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+    root = logging.getLogger("rgb2cad")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+    # trimesh prints a traceback for every texture it cannot find (BOP models name one);
+    # the geometry still loads, so only its errors are worth showing.
+    logging.getLogger("trimesh").setLevel(logging.DEBUG if verbose > 1 else logging.CRITICAL)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="rgb2cad")
+@click.option("-v", "--verbose", count=True,
+              help="More diagnostics on stderr (-vv: also trimesh's).")
+@click.option("-q", "--quiet", is_flag=True, help="Only errors on stderr; no progress bars.")
+@click.pass_context
+def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
+    """rgb2cad: the 3D pose of an object in an RGB photo, from its textureless CAD model.
+
+    The stages hand over through files: render (CAD to a depth cache), train, export
+    (descriptor repositories), estimate (poses in photos) and evaluate.
+    """
+    _setup_logging(verbose, quiet)
+    ctx.obj = {"quiet": quiet}
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated numbers, got {text!r}") from None
+    return values
+
+
+@main.command()
+@click.option("--cad-dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Folder of CAD files (obj, ply, stl, off, glb, gltf), searched recursively; "
+                   "an object's id is its path relative to it, without suffix. "
+                   "Default: the built-in objects.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("rgb2cad-cache"), show_default=True, help="Render cache folder.")
+@click.option("--az-step", type=float, default=15.0, show_default=True,
+              help="Azimuth step, degrees.")
+@click.option("--el-step", type=float, default=15.0, show_default=True,
+              help="Elevation step, degrees; elevations stop short of the poles "
+                   "(-75..75 for 15).")
+@click.option("--size", type=int, default=224, show_default=True, help="Image side, px.")
+@click.option("--fov", "fov_deg", type=float, default=40.0, show_default=True,
+              help="Horizontal field of view, degrees (sets the one K of the cache).")
+@click.option("--distances", default="1.1,1.4,1.8", show_default=True,
+              help="Camera distances as multiples of the distance at which the model's "
+                   "bounding sphere fills the view (each >= 1).")
+@click.option("--up-axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="The CAD axis that points up; elevation is measured from it.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Blender processes in parallel (each gets cores/workers threads).")
+@click.option("--timeout", "timeout_s", type=float, default=None,
+              help="Seconds before one object's render is abandoned "
+                   "[default: 120 + 0.5 per view].")
+@click.option("--keep-exr", is_flag=True, help="Keep Blender's EXR files under OUT/exr/.")
+@click.option("--force", is_flag=True, help="Render again even where a complete shard exists.")
+@click.pass_context
+def render(ctx, cad_dir, out_dir, az_step, el_step, size, fov_deg, distances, up_axis, workers,
+           timeout_s, keep_exr, force) -> None:
+    """Render CAD models to the depth cache (one HDF5 shard per object).
+
+    Every model is rendered with Blender's Cycles on the CPU from every azimuth and elevation
+    step at three distances, as z-depth. Shards are keyed by mesh content and settings: a
+    rerun skips finished ones and repairs damaged ones. Exit code 1 if any object failed.
+    """
+    from rgb2cad.pipeline.builtin_objects import write_builtin_objects
+    from rgb2cad.pipeline.meshes import MeshError
+    from rgb2cad.pipeline.render import RenderOptions, render_cache
+    from rgb2cad.pipeline.render_config import RenderConfig
+
+    try:
+        config = RenderConfig(az_step_deg=az_step, el_step_deg=el_step, size=size,
+                              fov_deg=fov_deg, distance_factors=_floats(distances),
+                              up_axis=up_axis)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    options = RenderOptions(workers=workers, timeout_s=timeout_s, keep_exr=keep_exr,
+                            force=force, progress=not ctx.obj["quiet"])
+    if cad_dir is None:
+        cad_dir = write_builtin_objects(out_dir / "builtin_cad")
+    try:
+        summary = render_cache(cad_dir, out_dir, config, options)
+    except (MeshError, FileNotFoundError) as exc:
+        raise click.ClickException(str(exc)) from None
+    rate = summary.views_rendered / summary.seconds if summary.seconds > 0 else 0.0
+    click.echo(f"rendered {len(summary.rendered)}, cached {len(summary.cached)}, "
+               f"failed {len(summary.failed)} objects; {summary.views_rendered} views in "
+               f"{summary.seconds:.1f} s ({rate:.1f} views/s); cache: {out_dir}")
+    if not summary.ok:
+        ctx.exit(1)
+
+
+if __name__ == "__main__":
+    main()

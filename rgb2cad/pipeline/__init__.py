@@ -1,0 +1,1 @@
+"""Pipeline stages and everything that touches files or Blender."""

@@ -1,0 +1,175 @@
+"""Blender worker process: the one module that imports bpy.
+
+Run as `python -m rgb2cad.pipeline.blender_worker JOB_DIR`. JOB_DIR holds `job.json` and the
+mesh arrays `mesh.npz` written by `rgb2cad.pipeline.render_jobs`; the worker renders one
+multilayer EXR per view into JOB_DIR/exr and writes JOB_DIR/result.json last. It prints
+`RGB2CAD_VIEW i` on stdout after each view; everything Blender itself prints goes to /dev/null
+so that the parent can read progress from the pipe.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rgb2cad.geometry.camera import opencv_from_blender_camera
+
+PROGRESS_PREFIX = "RGB2CAD_VIEW"
+
+
+def _build_mesh(bpy, vertices: np.ndarray, faces: np.ndarray):
+    """A Blender mesh from arrays, keeping the CAD file's own coordinates.
+
+    foreach_set keeps a 1M-face mesh to a second or two where from_pydata takes much longer.
+    """
+    mesh = bpy.data.meshes.new("cad")
+    mesh.vertices.add(len(vertices))
+    mesh.vertices.foreach_set("co", vertices.astype(np.float32).ravel())
+    mesh.loops.add(faces.size)
+    mesh.loops.foreach_set("vertex_index", faces.astype(np.int32).ravel())
+    mesh.polygons.add(len(faces))
+    mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
+    mesh.update()
+    return mesh
+
+
+def _setup_scene(bpy, job: dict):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    size = int(job["size"])
+    K = np.asarray(job["K"])
+    render = scene.render
+    render.engine = "CYCLES"
+    render.resolution_x = size
+    render.resolution_y = size
+    render.resolution_percentage = 100
+    render.use_persistent_data = True  # keeps the BVH between views of one object
+    render.use_compositing = False
+    render.use_sequencer = False
+    render.threads_mode = "FIXED" if job.get("threads") else "AUTO"
+    if job.get("threads"):
+        render.threads = int(job["threads"])
+    cycles = scene.cycles
+    cycles.device = "CPU"
+    cycles.samples = 1
+    cycles.use_adaptive_sampling = False
+    cycles.use_denoising = False
+    cycles.max_bounces = 0
+    # A near-zero pixel filter puts the single sample at the pixel centre, so depth is the
+    # surface hit by the ray through (j + 0.5, i + 0.5) and edges are not smeared.
+    cycles.filter_width = 0.01
+    cycles.seed = 0
+    scene.view_layers[0].use_pass_z = True
+    image = render.image_settings
+    image.media_type = "MULTI_LAYER_IMAGE"
+    image.file_format = "OPEN_EXR_MULTILAYER"
+    image.color_depth = "32"
+    image.exr_codec = job.get("exr_codec", "NONE")
+
+    cam_data = bpy.data.cameras.new("camera")
+    cam_data.type = "PERSP"
+    cam_data.sensor_fit = "HORIZONTAL"
+    cam_data.sensor_width = 36.0
+    cam_data.lens = float(K[0, 0]) * cam_data.sensor_width / size
+    cam_data.clip_start, cam_data.clip_end = (float(c) for c in job["clip"])
+    camera = bpy.data.objects.new("camera", cam_data)
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+    return scene, camera
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to kill this worker when the render stage dies (kill -9 included), so that no
+    orphaned Blender keeps writing into the cache."""
+    parent = os.getppid()
+    try:
+        import ctypes
+        import signal
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    except (OSError, AttributeError):  # not Linux: an orphan finishes its object and exits
+        return
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _load_job(bpy, job_dir: Path):
+    """The scene of a job: camera, settings and the mesh; returns (job, scene, camera)."""
+    job = json.loads((job_dir / "job.json").read_text())
+    scene, camera = _setup_scene(bpy, job)
+    arrays = np.load(job_dir / "mesh.npz")
+    mesh = _build_mesh(bpy, arrays["vertices"], arrays["faces"])
+    scene.collection.objects.link(bpy.data.objects.new("cad", mesh))
+    return job, scene, camera
+
+
+def _render_views(bpy, scene, camera, job: dict, exr_dir: Path, on_view) -> list[np.ndarray]:
+    """Render every view of the job to EXR; returns Blender's camera matrices (4, 4)."""
+    from mathutils import Matrix
+
+    # The flip between OpenCV and Blender camera frames is its own inverse.
+    world_from_cam_gl = opencv_from_blender_camera(np.asarray(job["world_from_cam_cv"]))
+    exr_dir.mkdir(exist_ok=True)
+    rendered = []
+    for i, pose in enumerate(world_from_cam_gl):
+        camera.matrix_world = Matrix(pose.tolist())
+        bpy.context.view_layer.update()
+        rendered.append(np.array(camera.matrix_world))
+        scene.render.filepath = str(exr_dir / f"view_{i:05d}.exr")
+        bpy.ops.render.render(write_still=True)
+        on_view(i)
+    return rendered
+
+
+def _silence_stdout():
+    """Keep a handle on the real stdout for our own lines, then send Blender's prints away."""
+    out = os.fdopen(os.dup(1), "w", buffering=1)
+    os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+    return out
+
+
+def main(job_dir: Path) -> int:
+    _die_with_parent()
+    import bpy
+
+    progress = _silence_stdout()
+    job, scene, camera = _load_job(bpy, job_dir)
+    rendered = _render_views(bpy, scene, camera, job, job_dir / "exr",
+                             lambda i: progress.write(f"{PROGRESS_PREFIX} {i}\n"))
+    result = {
+        "blender_version": bpy.app.version_string,
+        "world_from_cam_blender": np.stack(rendered).tolist(),
+    }
+    tmp = job_dir / "result.json.tmp"
+    tmp.write_text(json.dumps(result))
+    tmp.rename(job_dir / "result.json")
+    progress.close()
+    return 0
+
+
+def bare_loop(job_dir: Path) -> int:
+    """Benchmark baseline: time only the render loop of a job (no packing, no processes)."""
+    import time
+
+    import bpy
+
+    out = _silence_stdout()
+    job, scene, camera = _load_job(bpy, job_dir)
+    start = time.perf_counter()
+    _render_views(bpy, scene, camera, job, job_dir / "exr", lambda i: None)
+    out.write(f"BARE_LOOP_SECONDS {time.perf_counter() - start}\n")
+    out.close()
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--bare-loop":
+        sys.exit(bare_loop(Path(sys.argv[2])))
+    if len(sys.argv) != 2:
+        sys.exit("usage: python -m rgb2cad.pipeline.blender_worker [--bare-loop] JOB_DIR")
+    sys.exit(main(Path(sys.argv[1])))

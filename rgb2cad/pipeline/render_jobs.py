@@ -1,0 +1,145 @@
+"""Rendering one object in a Blender worker process and packing its EXRs into a shard."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rgb2cad.cache.render_shard import ShardMeta, write_render_shard
+from rgb2cad.geometry.camera import invert_pose, opencv_from_blender_camera
+from rgb2cad.pipeline.blender_worker import PROGRESS_PREFIX
+from rgb2cad.pipeline.exr import read_exr_depth
+from rgb2cad.pipeline.meshes import Mesh
+from rgb2cad.pipeline.render_config import RenderConfig, ViewGrid, view_grid
+
+
+def default_worker_argv() -> list[str]:
+    return [sys.executable, "-m", "rgb2cad.pipeline.blender_worker"]
+
+
+class RenderError(RuntimeError):
+    """Blender failed on one object; the message names the reason."""
+
+
+@dataclass(frozen=True)
+class ObjectJob:
+    object_id: str
+    mesh_path: str  # relative to the CAD folder
+    mesh_sha256: str
+    shard_path: Path
+    job_dir: Path  # scratch folder, removed afterwards unless keep_exr_dir is set
+    keep_exr_dir: Path | None = None
+
+
+def clip_range(grid: ViewGrid, bounds: np.ndarray) -> tuple[float, float]:
+    """Near and far clip distances that keep the whole mesh between them in every view."""
+    radius = 0.5 * float(np.linalg.norm(bounds[1] - bounds[0]))
+    near = 0.5 * (float(grid.distance.min()) - radius)
+    far = 2.0 * (float(grid.distance.max()) + radius)
+    return max(near, 1e-6 * far), far
+
+
+def _run_worker(
+    argv: Sequence[str], job_dir: Path, timeout_s: float, on_view: Callable[[], None]
+) -> None:
+    stderr_path = job_dir / "blender.log"
+    with open(stderr_path, "wb") as stderr:
+        proc = subprocess.Popen([*argv, str(job_dir)], stdout=subprocess.PIPE, stderr=stderr,
+                                stdin=subprocess.DEVNULL, text=True)
+        timed_out = threading.Event()
+
+        def kill() -> None:
+            timed_out.set()
+            proc.kill()
+
+        timer = threading.Timer(timeout_s, kill)
+        timer.start()
+        try:
+            for line in proc.stdout:
+                if line.startswith(PROGRESS_PREFIX):
+                    on_view()
+            rc = proc.wait()
+        finally:
+            timer.cancel()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    if timed_out.is_set():
+        raise RenderError(f"Blender timed out after {timeout_s:.0f} s; raise --timeout")
+    if rc != 0:
+        tail = stderr_path.read_text(errors="replace").strip().splitlines()[-1:] or [""]
+        how = f"signal {signal.Signals(-rc).name}" if rc < 0 else f"exit code {rc}"
+        raise RenderError(f"Blender crashed ({how}): {tail[0][:200]}")
+
+
+def write_job_dir(job_dir: Path, object_id: str, mesh: Mesh, config: RenderConfig,
+                  grid: ViewGrid, threads: int, exr_codec: str = "NONE") -> None:
+    """Write what a Blender worker reads: job.json (camera, settings) and mesh.npz."""
+    if job_dir.exists():
+        shutil.rmtree(job_dir)
+    job_dir.mkdir(parents=True)
+    np.savez(job_dir / "mesh.npz", vertices=mesh.vertices.astype(np.float32),
+             faces=mesh.faces.astype(np.int32))
+    spec = {
+        "object_id": object_id,
+        "size": config.size,
+        "K": config.K().tolist(),
+        "world_from_cam_cv": invert_pose(grid.cam_from_obj).tolist(),
+        "clip": clip_range(grid, mesh.bounds),
+        "threads": threads,
+        "exr_codec": exr_codec,
+    }
+    (job_dir / "job.json").write_text(json.dumps(spec))
+
+
+def render_object(
+    job: ObjectJob,
+    mesh: Mesh,
+    config: RenderConfig,
+    *,
+    threads: int,
+    timeout_s: float,
+    on_view: Callable[[], None] = lambda: None,
+    worker_argv: Sequence[str] | None = None,
+    exr_codec: str = "NONE",
+) -> int:
+    """Render all views of one object and write its shard; returns the number of views."""
+    grid = view_grid(config, mesh.bounds)
+    try:
+        write_job_dir(job.job_dir, job.object_id, mesh, config, grid, threads, exr_codec)
+        _run_worker(worker_argv or default_worker_argv(), job.job_dir, timeout_s, on_view)
+        result_path = job.job_dir / "result.json"
+        if not result_path.exists():
+            raise RenderError("Blender exited without writing its result")
+        result = json.loads(result_path.read_text())
+        # Check the poses Blender rendered with (converted by the one tested function) against
+        # the requested ones; store the requested float64 poses, as Blender keeps float32.
+        world_from_cam_cv = opencv_from_blender_camera(np.asarray(result["world_from_cam_blender"]))
+        rendered = invert_pose(world_from_cam_cv)
+        scale = float(grid.distance.max())
+        if np.abs(rendered - grid.cam_from_obj).max() > 1e-4 * scale + 1e-5:
+            raise RenderError("Blender's camera poses differ from the requested ones")
+        exr_paths = [job.job_dir / "exr" / f"view_{i:05d}.exr" for i in range(len(grid.azimuth))]
+        meta = ShardMeta(job.object_id, job.mesh_path, job.mesh_sha256, config.to_json(),
+                         result["blender_version"])
+        job.shard_path.parent.mkdir(parents=True, exist_ok=True)
+        write_render_shard(job.shard_path, meta, (read_exr_depth(p) for p in exr_paths),
+                           config.K(),
+                           grid.cam_from_obj, grid.azimuth, grid.elevation, grid.distance)
+        if job.keep_exr_dir is not None:
+            if job.keep_exr_dir.exists():
+                shutil.rmtree(job.keep_exr_dir)
+            job.keep_exr_dir.parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(job.job_dir / "exr", job.keep_exr_dir)
+        return len(exr_paths)
+    finally:
+        shutil.rmtree(job.job_dir, ignore_errors=True)

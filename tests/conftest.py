@@ -1,0 +1,34 @@
+"""Shared fixtures. Rendering fixtures use real bpy, EXR and HDF5 on tiny grids."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rgb2cad.pipeline.builtin_objects import write_builtin_objects
+from rgb2cad.pipeline.render import RenderOptions, render_cache
+from rgb2cad.pipeline.render_config import RenderConfig
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+# 4 azimuths x 3 elevations (-45, 0, 45) x 2 distances = 24 views of 64 x 64 px.
+TINY_CONFIG = RenderConfig(az_step_deg=90.0, el_step_deg=45.0, size=64,
+                           distance_factors=(1.1, 1.6))
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    if not (SHARED / "data" / "real").is_dir():
+        pytest.skip(f"{SHARED} is absent (a user's clone has no ../shared); CI provides it")
+    return SHARED
+
+
+@pytest.fixture(scope="session")
+def tiny_cache(tmp_path_factory) -> Path:
+    """A render cache of two built-in objects (chair, mug) on the tiny grid."""
+    root = tmp_path_factory.mktemp("tiny_cache")
+    cad_dir = write_builtin_objects(root / "cad", ["chair", "mug"])
+    summary = render_cache(cad_dir, root / "cache", TINY_CONFIG, RenderOptions(progress=False))
+    assert summary.ok, summary.failed
+    return root / "cache"

@@ -1,0 +1,57 @@
+"""Finding CAD files and refusing broken ones, each with its own reason."""
+
+import numpy as np
+import pytest
+
+from rgb2cad.pipeline.meshes import MeshError, find_cad_files, load_mesh
+
+GOOD_OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
+
+
+def write_bad_meshes(folder):
+    """One file per failure case; returns {file name: words its error must contain}."""
+    cases = {
+        "garbage.ply": (b"\x00\x01 this is not a ply file", "unreadable"),
+        "model.fbx": (b"Kaydara FBX Binary", "unknown format"),
+        "empty.obj": (b"# no geometry\n", "empty"),
+        "nan.obj": (b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", "NaN"),
+        "point.obj": (b"v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n", "zero extent"),
+        "flat.obj": (b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "degenerate"),
+    }
+    for name, (data, _) in cases.items():
+        (folder / name).write_bytes(data)
+    return {name: words for name, (_, words) in cases.items()}
+
+
+def test_each_bad_mesh_gets_its_reason(tmp_path):
+    for name, words in write_bad_meshes(tmp_path).items():
+        with pytest.raises(MeshError) as info:
+            load_mesh(tmp_path / name)
+        message = str(info.value)
+        assert name in message and words in message, message
+        assert "\n" not in message
+
+
+def test_good_mesh_keeps_file_coordinates_and_drops_degenerate_faces(tmp_path):
+    path = tmp_path / "tet.obj"
+    path.write_text(GOOD_OBJ.replace("v 0 0 0", "v 10 20 30", 1) + "f 1 1 2\n")
+    mesh = load_mesh(path)
+    assert len(mesh.faces) == 4
+    np.testing.assert_allclose(mesh.bounds, [[0, 0, 0], [10, 20, 30]])
+
+
+def test_find_cad_files_ids_are_relative_paths(tmp_path):
+    (tmp_path / "chairs" / "ikea").mkdir(parents=True)
+    (tmp_path / "chairs" / "ikea" / "a.obj").write_text(GOOD_OBJ)
+    (tmp_path / "b.STL").write_bytes(b"")
+    (tmp_path / "notes.txt").write_text("not a mesh")
+    (tmp_path / "texture.png").write_bytes(b"")
+    ids = [f.object_id for f in find_cad_files(tmp_path)]
+    assert ids == ["b", "chairs/ikea/a"]
+
+
+def test_same_id_twice_is_refused(tmp_path):
+    (tmp_path / "a.obj").write_text(GOOD_OBJ)
+    (tmp_path / "a.ply").write_text("")
+    with pytest.raises(MeshError, match="share the object id"):
+        find_cad_files(tmp_path)
