@@ -38,12 +38,20 @@ def bumpy_mesh(faces: int) -> trimesh.Trimesh:
     return trimesh.Trimesh(v, mesh.faces, process=False)
 
 
-def bare_loop_seconds(mesh_path: Path, config: RenderConfig, threads: int, work: Path) -> float:
+def bare_loop_seconds(mesh_path: Path, config: RenderConfig, threads: int, work: Path,
+                      parallel: int) -> float:
+    """Wall time of `parallel` bare loops side by side, timed inside Blender: render calls
+    only (no start-up, no packing, no process management)."""
     mesh = load_mesh(mesh_path)
-    write_job_dir(work, "bench", mesh, config, view_grid(config, mesh.bounds), threads)
-    out = subprocess.run([sys.executable, "-m", "rgb2cad.pipeline.blender_worker",
-                          "--bare-loop", str(work)], capture_output=True, text=True, check=True)
-    return float(out.stdout.split("BARE_LOOP_SECONDS")[1])
+    grid = view_grid(config, mesh.bounds)
+    procs = []
+    for i in range(parallel):
+        write_job_dir(work / str(i), "bench", mesh, config, grid, threads)
+        procs.append(subprocess.Popen([sys.executable, "-m", "rgb2cad.pipeline.blender_worker",
+                                       "--bare-loop", str(work / str(i))],
+                                      stdout=subprocess.PIPE, text=True))
+    seconds = [float(p.communicate()[0].split("BARE_LOOP_SECONDS")[1]) for p in procs]
+    return max(seconds)
 
 
 def stage_seconds(cad_dir: Path, config: RenderConfig, workers: int, out: Path) -> float:
@@ -58,6 +66,8 @@ def main() -> None:
     parser.add_argument("--faces", type=int, default=20000)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--large", action="store_true", help="also a 1.3M-face mesh")
+    parser.add_argument("--repeat", type=int, default=2,
+                        help="alternate stage and bare loop this often; report the best of each")
     args = parser.parse_args()
     config = RenderConfig()
     n = config.num_views()
@@ -74,15 +84,18 @@ def main() -> None:
                 mesh.vertices *= 1.0 + 0.01 * i  # distinct bytes: distinct shards
                 mesh.export(cad_dir / f"bumpy{i}.ply")
             faces = len(trimesh.load(cad_dir / "bumpy0.ply").faces)
-            stage = stage_seconds(cad_dir, config, workers, tmp / f"cache{workers}")
             threads = max(1, cores // workers)
-            bare = bare_loop_seconds(cad_dir / "bumpy0.ply", config, threads, tmp / "bare")
-            stage_per_view = stage / (n * workers)
-            bare_per_view = bare / n / workers  # `workers` bare loops would run side by side
-            print(f"workers={workers} faces={faces}: stage {n * workers / stage:.1f} views/s "
-                  f"({1000 * stage_per_view:.1f} ms/view); bare loop {1000 * bare / n:.1f} ms/view "
-                  f"on {threads} thread(s), {n * workers / bare:.1f} views/s with {workers} "
-                  f"in parallel; ratio stage/bare {stage_per_view / bare_per_view:.2f}")
+            stage, bare = float("inf"), float("inf")
+            for r in range(args.repeat):  # this machine is noisy: alternate, keep the best
+                stage = min(stage, stage_seconds(cad_dir, config, workers,
+                                                 tmp / f"cache{workers}-{r}"))
+                bare = min(bare, bare_loop_seconds(cad_dir / "bumpy0.ply", config, threads,
+                                                   tmp / "bare", workers))
+            views = n * workers
+            print(f"workers={workers} faces={faces}: stage {views / stage:.1f} views/s "
+                  f"({1000 * stage / views:.1f} ms/view); bare loop {views / bare:.1f} views/s "
+                  f"({workers} loop(s) of {threads} thread(s) side by side); "
+                  f"ratio stage/bare {stage / bare:.2f}")
         if args.large:
             cad_dir = tmp / "large"
             cad_dir.mkdir()

@@ -80,7 +80,7 @@ def _floats(text: str) -> tuple[float, ...]:
                    "bounding sphere fills the view (each >= 1).")
 @click.option("--up-axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
               help="The CAD axis that points up; elevation is measured from it.")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
               help="Blender processes in parallel (each gets cores/workers threads).")
 @click.option("--timeout", "timeout_s", type=float, default=None,
               help="Seconds before one object's render is abandoned "

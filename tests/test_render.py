@@ -110,8 +110,7 @@ def one_object_cache(tmp_path):
     cad_dir = write_builtin_objects(tmp_path / "cad", ["wrench", "hammer"])
     out = tmp_path / "cache"
     summary = render_cache(cad_dir, out, TINY_CONFIG, QUIET)
-    assert summary.rendered == ["hammer", "wrench"] or sorted(summary.rendered) == [
-        "hammer", "wrench"]
+    assert sorted(summary.rendered) == ["hammer", "wrench"]
     return cad_dir, out
 
 
@@ -141,8 +140,10 @@ def test_changed_config_or_mesh_gets_a_new_shard(one_object_cache):
     assert summary.rendered == []
     other = RenderConfig(az_step_deg=180.0, el_step_deg=45.0, size=32, distance_factors=(1.2,))
     summary = render_cache(cad_dir, out, other, QUIET)
-    assert sorted(summary.rendered) == ["hammer"] or sorted(summary.rendered) == ["hammer",
-                                                                                  "wrench"]
+    # New settings: a new shard, rendered once for the two files with the same bytes.
+    assert summary.rendered == ["hammer"] and summary.cached == ["wrench"]
+    entries = {e.object_id: e.shard_path for e in read_render_index(out)}
+    assert entries["hammer"] == entries["wrench"] != before["hammer"]
 
 
 def test_bad_meshes_fail_alone_and_the_batch_goes_on(tmp_path):

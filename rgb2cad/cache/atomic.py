@@ -8,15 +8,17 @@ from collections.abc import Iterator
 from pathlib import Path
 
 
+def temporary_name(path: Path) -> Path:
+    """`path` with `.tmp-<pid>` appended: leftovers of a killed run are recognisable
+    (see `remove_stale_temporaries`)."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.tmp-{os.getpid()}")
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
-    """Yield a temporary path beside `path`; rename it onto `path` only if the block succeeds.
-
-    The temporary name ends in `.tmp-<pid>` so that leftovers of a killed run are recognisable
-    (see `remove_stale_temporaries`).
-    """
-    path = Path(path)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    """Yield a temporary path beside `path`; rename it onto `path` only if the block succeeds."""
+    tmp = temporary_name(path)
     try:
         yield tmp
         os.replace(tmp, path)

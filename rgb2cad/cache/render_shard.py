@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterable
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from rgb2cad.cache.atomic import atomic_path
+from rgb2cad.cache.atomic import temporary_name
 
 FORMAT_VERSION = 1
 REQUIRED_DATASETS = ("depth", "K", "cam_from_obj", "azimuth", "elevation", "distance")
@@ -38,43 +38,54 @@ class ShardMeta:
         return cache_key(self.mesh_sha256, self.render_config)
 
 
-def write_render_shard(
-    path: Path,
-    meta: ShardMeta,
-    depth_views: Iterable[np.ndarray],
-    K: np.ndarray,
-    cam_from_obj: np.ndarray,
-    azimuth: np.ndarray,
-    elevation: np.ndarray,
-    distance: np.ndarray,
-) -> None:
-    """Write a complete shard atomically, one view at a time (the views never all sit in memory).
+class RenderShardWriter:
+    """Writes a shard view by view while rendering goes on; the file appears under its final
+    name only after `finish`, so an interrupted writer leaves nothing that looks complete.
 
-    Args:
-        depth_views: N arrays (H, W) float32 z-depth in CAD units, 0 = background.
-        K: (3, 3) intrinsics, OpenCV pixel convention (docs/conventions.md).
-        cam_from_obj: (N, 4, 4) OpenCV camera from the CAD file's frame.
-        azimuth, elevation: (N,) radians; distance: (N,) CAD units.
+        with RenderShardWriter(path, num_views, height, width) as writer:
+            writer.write_view(i, depth)  # (H, W) float32, any order
+            writer.finish(meta, K, cam_from_obj, azimuth, elevation, distance)
     """
-    n = len(cam_from_obj)
-    if cam_from_obj.shape != (n, 4, 4) or not len(azimuth) == len(elevation) == len(distance) == n:
-        raise ValueError("shard arrays disagree on the number of views")
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
-        written = 0
-        dset = None
-        for i, view in enumerate(depth_views):
-            if dset is None:
-                h, w = view.shape
-                # One chunk per view: readers fetch single views; fletcher32 makes a
-                # corrupted chunk fail loudly on read; lzf is fast and shrinks the zero
-                # background several-fold.
-                dset = f.create_dataset("depth", shape=(n, h, w), dtype=np.float32,
-                                        chunks=(1, h, w), compression="lzf", shuffle=True,
-                                        fletcher32=True)
-            dset[i] = view
-            written += 1
-        if written != n:
-            raise ValueError(f"got {written} depth views for {n} poses")
+
+    def __init__(self, path: Path, num_views: int, height: int, width: int):
+        self.path = Path(path)
+        self.num_views = num_views
+        self._shape = (height, width)
+        self._written = np.zeros(num_views, dtype=bool)
+        self._finished = False
+
+    def __enter__(self) -> RenderShardWriter:
+        self._tmp = temporary_name(self.path)
+        self._file = h5py.File(self._tmp, "w")
+        # One chunk per view: readers fetch single views; fletcher32 makes a corrupted chunk
+        # fail loudly on read; lzf is fast and shrinks the zero background about ten-fold.
+        self._depth = self._file.create_dataset(
+            "depth", shape=(self.num_views, *self._shape), dtype=np.float32,
+            chunks=(1, *self._shape), compression="lzf", shuffle=True, fletcher32=True)
+        return self
+
+    def write_view(self, index: int, depth: np.ndarray) -> None:
+        if depth.shape != self._shape:
+            raise ValueError(f"view {index} is {depth.shape}, expected {self._shape}")
+        self._depth[index] = depth
+        self._written[index] = True
+
+    def finish(self, meta: ShardMeta, K: np.ndarray, cam_from_obj: np.ndarray,
+               azimuth: np.ndarray, elevation: np.ndarray, distance: np.ndarray) -> None:
+        """Write poses and attributes; the shard is complete once the `with` block ends.
+
+        Args:
+            K: (3, 3) intrinsics, OpenCV pixel convention (docs/conventions.md).
+            cam_from_obj: (N, 4, 4) OpenCV camera from the CAD file's frame.
+            azimuth, elevation: (N,) radians; distance: (N,) CAD units.
+        """
+        n = self.num_views
+        if not self._written.all():
+            raise ValueError(f"only {int(self._written.sum())} of {n} views were written")
+        if cam_from_obj.shape != (n, 4, 4) or not len(azimuth) == len(elevation) == len(
+                distance) == n:
+            raise ValueError("shard arrays disagree on the number of views")
+        f = self._file
         f.create_dataset("K", data=np.asarray(K, dtype=np.float64))
         f.create_dataset("cam_from_obj", data=np.asarray(cam_from_obj, dtype=np.float64))
         f.create_dataset("azimuth", data=np.asarray(azimuth, dtype=np.float64))
@@ -87,6 +98,16 @@ def write_render_shard(
         f.attrs["render_config"] = meta.render_config
         f.attrs["blender_version"] = meta.blender_version
         f.attrs["cache_key"] = meta.cache_key
+        self._finished = True
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._file.close()
+        if exc_type is None and self._finished:
+            os.replace(self._tmp, self.path)
+            return
+        self._tmp.unlink(missing_ok=True)
+        if exc_type is None:
+            raise RuntimeError(f"{self.path}: shard writer closed before finish()")
 
 
 def check_render_shard(path: Path, expected_key: str | None = None) -> str | None:

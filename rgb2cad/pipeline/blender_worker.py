@@ -63,7 +63,10 @@ def _setup_scene(bpy, job: dict):
     # surface hit by the ray through (j + 0.5, i + 0.5) and edges are not smeared.
     cycles.filter_width = 0.01
     cycles.seed = 0
-    scene.view_layers[0].use_pass_z = True
+    view_layer = scene.view_layers[0]
+    view_layer.use_pass_z = True
+    # Depth only: without the colour pass the EXR is a fifth of the size to write and read.
+    view_layer.use_pass_combined = False
     image = render.image_settings
     image.media_type = "MULTI_LAYER_IMAGE"
     image.file_format = "OPEN_EXR_MULTILAYER"

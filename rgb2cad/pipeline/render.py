@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 class RenderOptions:
     """How the stage runs; none of it changes the pixels, so none of it is in the cache key."""
 
-    workers: int = 1  # Blender processes in parallel
+    workers: int = 2  # Blender processes in parallel (each with cores // workers threads)
     timeout_s: float | None = None  # per object; None scales with the number of views
     keep_exr: bool = False
     force: bool = False  # re-render shards that are already complete
@@ -87,8 +87,10 @@ def render_cache(
 
     summary = RenderSummary()
     entries: dict[str, dict] = {}
-    todo: list[tuple[CadFile, str, str]] = []
+    # key -> the objects with those mesh bytes: rendered once, shared by all of them.
+    todo: dict[str, list[tuple[CadFile, str]]] = {}
     config_json = config.to_json()
+    num_views = config.num_views()
     cad_files = find_cad_files(cad_dir)
     if not cad_files:
         raise MeshError(f"{cad_dir}: no CAD files (obj, ply, stl, off, glb, gltf) found")
@@ -97,27 +99,28 @@ def render_cache(
             sha = file_sha256(cad.path)
         except OSError as exc:
             summary.failed[cad.object_id] = f"{cad.path}: cannot read ({exc.strerror})"
+            log.error("%s", summary.failed[cad.object_id])
             continue
         key = cache_key(sha, config_json)
-        entry = index_entry(cad, sha, key, config.num_views())
-        problem = "forced" if options.force else check_render_shard(out_dir / entry["shard"], key)
+        if key in todo:
+            todo[key].append((cad, sha))
+            continue
+        shard = out_dir / "shards" / f"{key}.h5"
+        problem = "forced" if options.force else check_render_shard(shard, key)
         if problem is None:
             summary.cached.append(cad.object_id)
-            entries[cad.object_id] = entry
-        else:
-            if problem not in ("missing", "forced"):
-                log.warning("%s: shard %s is %s; rendering it again", cad.object_id,
-                            entry["shard"], problem)
-            todo.append((cad, sha, key))
-    for reason in summary.failed.values():
-        log.error("%s", reason)
+            entries[cad.object_id] = index_entry(cad, sha, key, num_views)
+            continue
+        if problem not in ("missing", "forced"):
+            log.warning("%s: shard %s is %s; rendering it again", cad.object_id, shard, problem)
+        todo[key] = [(cad, sha)]
 
-    threads = max(1, (os.cpu_count() or 1) // max(1, options.workers))
-    num_views = config.num_views()
+    threads = max(1, (os.cpu_count() or 1) // options.workers)
     bar = tqdm(total=num_views * len(todo), unit="view", disable=not options.progress or not todo,
                dynamic_ncols=True, desc=f"objects 0/{len(todo)}")
 
-    def task(cad: CadFile, sha: str, key: str) -> int:
+    def task(key: str) -> int:
+        cad, sha = todo[key][0]
         mesh = load_mesh(cad.path)
         job = ObjectJob(cad.object_id, cad.rel_path, sha, out_dir / "shards" / f"{key}.h5",
                         out_dir / "work" / f"{key}-{os.getpid()}",
@@ -127,30 +130,31 @@ def render_cache(
                              on_view=lambda: bar.update(1), worker_argv=worker_argv,
                              exr_codec=options.exr_codec)
 
-    with ThreadPoolExecutor(max_workers=max(1, options.workers)) as pool:
-        futures = {pool.submit(task, *item): item for item in todo}
-        done = 0
-        for future in as_completed(futures):
-            cad, sha, key = futures[future]
-            done += 1
+    with ThreadPoolExecutor(max_workers=options.workers) as pool:
+        futures = {pool.submit(task, key): key for key in todo}
+        for done, future in enumerate(as_completed(futures), start=1):
+            key = futures[future]
             bar.set_description(f"objects {done}/{len(todo)}")
+            first, _ = todo[key][0]
             try:
                 summary.views_rendered += future.result()
-            except (MeshError, RenderError) as exc:
-                reason = str(exc) if isinstance(exc, MeshError) else f"{cad.path}: {exc}"
-                summary.failed[cad.object_id] = reason
+            except Exception as exc:  # a bad mesh, a Blender crash or anything else: one object
+                if isinstance(exc, MeshError):
+                    reason = str(exc)
+                elif isinstance(exc, RenderError):
+                    reason = f"{first.path}: {exc}"
+                else:
+                    reason = f"{first.path}: unexpected {type(exc).__name__}: {exc}"
                 log.error("%s", reason)
+                for cad, _ in todo[key]:
+                    summary.failed[cad.object_id] = reason
                 continue
-            except Exception as exc:  # anything unexpected still fails one object only
-                reason = f"{cad.path}: unexpected {type(exc).__name__}: {exc}"
-                summary.failed[cad.object_id] = reason
-                log.error("%s", reason)
-                continue
-            summary.rendered.append(cad.object_id)
-            entries[cad.object_id] = index_entry(cad, sha, key, num_views)
-            write_render_index(out_dir, config.to_json(), cad_dir, entries, summary.failed)
+            for i, (cad, sha) in enumerate(todo[key]):
+                (summary.cached if i else summary.rendered).append(cad.object_id)
+                entries[cad.object_id] = index_entry(cad, sha, key, num_views)
+            write_render_index(out_dir, config_json, cad_dir, entries, summary.failed)
     bar.close()
     shutil.rmtree(out_dir / "work", ignore_errors=True)
-    write_render_index(out_dir, config.to_json(), cad_dir, entries, summary.failed)
+    write_render_index(out_dir, config_json, cad_dir, entries, summary.failed)
     summary.seconds = time.perf_counter() - start
     return summary

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rgb2cad.cache.render_shard import ShardMeta, write_render_shard
+from rgb2cad.cache.render_shard import RenderShardWriter, ShardMeta
 from rgb2cad.geometry.camera import invert_pose, opencv_from_blender_camera
 from rgb2cad.pipeline.blender_worker import PROGRESS_PREFIX
 from rgb2cad.pipeline.exr import read_exr_depth
@@ -49,8 +49,9 @@ def clip_range(grid: ViewGrid, bounds: np.ndarray) -> tuple[float, float]:
 
 
 def _run_worker(
-    argv: Sequence[str], job_dir: Path, timeout_s: float, on_view: Callable[[], None]
+    argv: Sequence[str], job_dir: Path, timeout_s: float, on_view: Callable[[int], None]
 ) -> None:
+    """Run one Blender worker on `job_dir`, calling on_view(i) as each view's EXR is written."""
     stderr_path = job_dir / "blender.log"
     with open(stderr_path, "wb") as stderr:
         proc = subprocess.Popen([*argv, str(job_dir)], stdout=subprocess.PIPE, stderr=stderr,
@@ -66,7 +67,7 @@ def _run_worker(
         try:
             for line in proc.stdout:
                 if line.startswith(PROGRESS_PREFIX):
-                    on_view()
+                    on_view(int(line.split()[1]))
             rc = proc.wait()
         finally:
             timer.cancel()
@@ -112,34 +113,47 @@ def render_object(
     worker_argv: Sequence[str] | None = None,
     exr_codec: str = "NONE",
 ) -> int:
-    """Render all views of one object and write its shard; returns the number of views."""
+    """Render all views of one object and write its shard; returns the number of views.
+
+    Each view's EXR is packed into the shard as soon as Blender has written it, so packing
+    overlaps rendering and scratch space stays small.
+    """
     grid = view_grid(config, mesh.bounds)
+    num_views = len(grid.azimuth)
+    exr_dir = job.job_dir / "exr"
     try:
         write_job_dir(job.job_dir, job.object_id, mesh, config, grid, threads, exr_codec)
-        _run_worker(worker_argv or default_worker_argv(), job.job_dir, timeout_s, on_view)
-        result_path = job.job_dir / "result.json"
-        if not result_path.exists():
-            raise RenderError("Blender exited without writing its result")
-        result = json.loads(result_path.read_text())
-        # Check the poses Blender rendered with (converted by the one tested function) against
-        # the requested ones; store the requested float64 poses, as Blender keeps float32.
-        world_from_cam_cv = opencv_from_blender_camera(np.asarray(result["world_from_cam_blender"]))
-        rendered = invert_pose(world_from_cam_cv)
-        scale = float(grid.distance.max())
-        if np.abs(rendered - grid.cam_from_obj).max() > 1e-4 * scale + 1e-5:
-            raise RenderError("Blender's camera poses differ from the requested ones")
-        exr_paths = [job.job_dir / "exr" / f"view_{i:05d}.exr" for i in range(len(grid.azimuth))]
-        meta = ShardMeta(job.object_id, job.mesh_path, job.mesh_sha256, config.to_json(),
-                         result["blender_version"])
         job.shard_path.parent.mkdir(parents=True, exist_ok=True)
-        write_render_shard(job.shard_path, meta, (read_exr_depth(p) for p in exr_paths),
-                           config.K(),
-                           grid.cam_from_obj, grid.azimuth, grid.elevation, grid.distance)
+        with RenderShardWriter(job.shard_path, num_views, config.size, config.size) as writer:
+
+            def pack(i: int) -> None:
+                exr = exr_dir / f"view_{i:05d}.exr"
+                writer.write_view(i, read_exr_depth(exr))
+                if job.keep_exr_dir is None:
+                    exr.unlink()
+                on_view()
+
+            _run_worker(worker_argv or default_worker_argv(), job.job_dir, timeout_s, pack)
+            result_path = job.job_dir / "result.json"
+            if not result_path.exists():
+                raise RenderError("Blender exited without writing its result")
+            result = json.loads(result_path.read_text())
+            # Check the poses Blender rendered with (converted by the one tested function)
+            # against the requested ones; store the requested float64 poses, as Blender keeps
+            # float32.
+            rendered = invert_pose(
+                opencv_from_blender_camera(np.asarray(result["world_from_cam_blender"])))
+            if np.abs(rendered - grid.cam_from_obj).max() > 1e-4 * grid.distance.max() + 1e-5:
+                raise RenderError("Blender's camera poses differ from the requested ones")
+            meta = ShardMeta(job.object_id, job.mesh_path, job.mesh_sha256, config.to_json(),
+                             result["blender_version"])
+            writer.finish(meta, config.K(), grid.cam_from_obj, grid.azimuth, grid.elevation,
+                          grid.distance)
         if job.keep_exr_dir is not None:
             if job.keep_exr_dir.exists():
                 shutil.rmtree(job.keep_exr_dir)
             job.keep_exr_dir.parent.mkdir(parents=True, exist_ok=True)
-            shutil.move(job.job_dir / "exr", job.keep_exr_dir)
-        return len(exr_paths)
+            shutil.move(exr_dir, job.keep_exr_dir)
+        return num_views
     finally:
         shutil.rmtree(job.job_dir, ignore_errors=True)
