@@ -25,8 +25,8 @@ import trimesh
 
 from rgb2cad.pipeline.meshes import load_mesh
 from rgb2cad.pipeline.render import RenderOptions, render_cache
-from rgb2cad.pipeline.render_config import RenderConfig, view_grid
-from rgb2cad.pipeline.render_jobs import write_job_dir
+from rgb2cad.pipeline.render_config import RenderConfig
+from rgb2cad.pipeline.render_jobs import depth_plan, write_job_dir
 
 
 def bumpy_mesh(faces: int) -> trimesh.Trimesh:
@@ -43,10 +43,10 @@ def bare_loop_seconds(mesh_path: Path, config: RenderConfig, threads: int, work:
     """Wall time of `parallel` bare loops side by side, timed inside Blender: render calls
     only (no start-up, no packing, no process management)."""
     mesh = load_mesh(mesh_path)
-    grid = view_grid(config, mesh.bounds)
+    plan = depth_plan(config, mesh)
     procs = []
     for i in range(parallel):
-        write_job_dir(work / str(i), "bench", mesh, config, grid, threads)
+        write_job_dir(work / str(i), "bench", mesh, plan, threads)
         procs.append(subprocess.Popen([sys.executable, "-m", "rgb2cad.pipeline.blender_worker",
                                        "--bare-loop", str(work / str(i))],
                                       stdout=subprocess.PIPE, text=True))

@@ -85,17 +85,26 @@ def _floats(text: str) -> tuple[float, ...]:
 @click.option("--timeout", "timeout_s", type=float, default=None,
               help="Seconds before one object's render is abandoned "
                    "[default: 120 + 0.5 per view].")
+@click.option("--rgbd-views", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Also render this many colour views per object with randomised materials, "
+                   "lights, background and clutter, with aligned object depth (training pairs "
+                   "for the RGB branch; OUT/rgbd/).")
+@click.option("--rgbd-samples", type=click.IntRange(min=1), default=16, show_default=True,
+              help="Cycles samples per pixel of the colour views.")
+@click.option("--rgbd-seed", type=int, default=0, show_default=True,
+              help="Seed of the colour views' cameras and looks (another seed: held-out views).")
 @click.option("--keep-exr", is_flag=True, help="Keep Blender's EXR files under OUT/exr/.")
 @click.option("--force", is_flag=True, help="Render again even where a complete shard exists.")
 @click.pass_context
 def render(ctx, cad_dir, out_dir, az_step, el_step, size, fov_deg, distances, up_axis, workers,
-           timeout_s, keep_exr, force) -> None:
+           timeout_s, rgbd_views, rgbd_samples, rgbd_seed, keep_exr, force) -> None:
     """Render CAD models to the depth cache (one HDF5 shard per object).
 
     Every model is rendered with Blender's Cycles on the CPU from every azimuth and elevation
     step at three distances, as z-depth. Shards are keyed by mesh content and settings: a
     rerun skips finished ones and repairs damaged ones. Exit code 1 if any object failed.
     """
+    from rgb2cad.pipeline.appearance import RGBDConfig
     from rgb2cad.pipeline.builtin_objects import write_builtin_objects
     from rgb2cad.pipeline.meshes import MeshError
     from rgb2cad.pipeline.render import RenderOptions, render_cache
@@ -105,6 +114,8 @@ def render(ctx, cad_dir, out_dir, az_step, el_step, size, fov_deg, distances, up
         config = RenderConfig(az_step_deg=az_step, el_step_deg=el_step, size=size,
                               fov_deg=fov_deg, distance_factors=_floats(distances),
                               up_axis=up_axis)
+        rgbd = RGBDConfig(views=rgbd_views, size=size, fov_deg=fov_deg, samples=rgbd_samples,
+                          seed=rgbd_seed, up_axis=up_axis)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     options = RenderOptions(workers=workers, timeout_s=timeout_s, keep_exr=keep_exr,
@@ -112,7 +123,7 @@ def render(ctx, cad_dir, out_dir, az_step, el_step, size, fov_deg, distances, up
     if cad_dir is None:
         cad_dir = write_builtin_objects(out_dir / "builtin_cad")
     try:
-        summary = render_cache(cad_dir, out_dir, config, options)
+        summary = render_cache(cad_dir, out_dir, config, options, rgbd=rgbd)
     except (MeshError, FileNotFoundError) as exc:
         raise click.ClickException(str(exc)) from None
     rate = summary.views_rendered / summary.seconds if summary.seconds > 0 else 0.0

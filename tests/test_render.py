@@ -19,7 +19,7 @@ from conftest import TINY_CONFIG
 from test_meshes import write_bad_meshes
 
 from rgb2cad.cache.render_index import read_render_index
-from rgb2cad.cache.render_shard import RenderShard, check_render_shard
+from rgb2cad.cache.shards import RGBD, Shard, check_shard
 from rgb2cad.cli import main as cli
 from rgb2cad.geometry.camera import backproject_depth, invert_pose, pixel_rays, project
 from rgb2cad.pipeline.builtin_objects import write_builtin_objects
@@ -49,7 +49,7 @@ def ray_cast_depth(mesh, K, cam_from_obj, height, width):
 def test_depth_equals_ray_cast_through_same_K_and_pose(tiny_cache):
     for entry in read_render_index(tiny_cache):
         mesh = load_cache_mesh(tiny_cache, entry)
-        with RenderShard(entry.shard_path) as shard:
+        with Shard(entry.shard_path) as shard:
             K, poses = shard.K, shard.array("cam_from_obj")
             for view in (0, 5, 13, 22):
                 depth = shard.depth(view)
@@ -68,7 +68,7 @@ def test_backprojected_depth_lands_on_the_mesh_surface(tiny_cache):
     entry = read_render_index(tiny_cache)[0]
     mesh = load_cache_mesh(tiny_cache, entry)
     scale = float(np.linalg.norm(mesh.extents))
-    with RenderShard(entry.shard_path) as shard:
+    with Shard(entry.shard_path) as shard:
         for view in (1, 9, 20):
             points, _ = backproject_depth(shard.depth(view), shard.K,
                                           shard.array("cam_from_obj")[view])
@@ -121,10 +121,10 @@ def test_rerun_skips_and_damaged_shard_is_rendered_again(one_object_cache):
     entries = {e.object_id: e.shard_path for e in read_render_index(out)}
     data = entries["wrench"].read_bytes()
     entries["wrench"].write_bytes(data[: len(data) // 2])  # truncated, e.g. by a full disk
-    assert check_render_shard(entries["wrench"]) is not None
+    assert check_shard(entries["wrench"]) is not None
     repaired = render_cache(cad_dir, out, TINY_CONFIG, QUIET)
     assert repaired.rendered == ["wrench"] and repaired.cached == ["hammer"]
-    assert check_render_shard(entries["wrench"]) is None
+    assert check_shard(entries["wrench"]) is None
     forced = render_cache(cad_dir, out, TINY_CONFIG, RenderOptions(progress=False, force=True))
     assert sorted(forced.rendered) == ["hammer", "wrench"]
 
@@ -155,7 +155,7 @@ def test_bad_meshes_fail_alone_and_the_batch_goes_on(tmp_path):
     assert result.exit_code == 1, result.output
     index = json.loads((tmp_path / "cache" / "index.json").read_text())
     assert list(index["objects"]) == ["screwdriver"]
-    assert check_render_shard(tmp_path / "cache" / index["objects"]["screwdriver"]["shard"]) is None
+    assert check_shard(tmp_path / "cache" / index["objects"]["screwdriver"]["shard"]) is None
     for name, words in reasons.items():
         oid = name.rsplit(".", 1)[0]
         assert name in index["failed"][oid] and words in index["failed"][oid]
@@ -205,7 +205,7 @@ def test_kill_9_at_any_moment_then_resume(tmp_path):
     survivors = {p: p.stat().st_mtime_ns for p in (out / "shards").glob("*.h5")}
     assert survivors, "the run should have finished some shards before the kill"
     for path in survivors:
-        assert check_render_shard(path) is None  # no finished-looking half shard
+        assert check_shard(path) is None  # no finished-looking half shard
     result = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert f"cached {len(survivors)}," in result.stdout
@@ -213,7 +213,7 @@ def test_kill_9_at_any_moment_then_resume(tmp_path):
         assert path.stat().st_mtime_ns == mtime  # finished work was not redone
     entries = read_render_index(out)
     assert [e.object_id for e in entries] == ["bed", "chair", "desk", "table"]
-    assert all(check_render_shard(e.shard_path) is None for e in entries)
+    assert all(check_shard(e.shard_path) is None for e in entries)
     assert not list(out.rglob("*.tmp-*"))
 
 
@@ -226,7 +226,7 @@ def test_keep_exr_and_builtin_default(tmp_path):
     assert result.exit_code == 0, result.output
     entries = read_render_index(out)
     assert len(entries) == 9 and "mug" in [e.object_id for e in entries]
-    assert len(list((out / "exr" / "mug").glob("*.exr"))) == 2
+    assert len(list((out / "exr" / "mug" / "depth").glob("*.exr"))) == 2
     shutil.rmtree(out / "exr")
     result = runner.invoke(cli, ["-q", "render", "--out", str(out), "--az-step", "180",
                                  "--el-step", "90", "--size", "16", "--distances", "1.5"])
@@ -238,3 +238,32 @@ def test_bad_options_are_usage_errors(tmp_path):
     assert result.exit_code == 2 and "distance factors must be >= 1" in result.output
     result = CliRunner().invoke(cli, ["render", "--cad-dir", str(tmp_path / "nope")])
     assert result.exit_code == 1 and "CAD folder not found" in result.output
+
+
+def test_rgbd_views_are_aligned_with_the_object_depth(tmp_path):
+    from rgb2cad.pipeline.appearance import RGBDConfig
+
+    cad_dir = write_builtin_objects(tmp_path / "cad", ["chair"])
+    rgbd = RGBDConfig(views=3, size=64, samples=4, clutter=3)
+    config = RenderConfig(az_step_deg=180.0, el_step_deg=90.0, size=32, distance_factors=(1.2,))
+    summary = render_cache(cad_dir, tmp_path / "cache", config, QUIET, rgbd=rgbd)
+    assert summary.ok, summary.failed
+    entry = read_render_index(tmp_path / "cache")[0]
+    assert check_shard(entry.rgbd_path, RGBD) is None
+    mesh = trimesh.load(cad_dir / "chair.ply", force="mesh", process=False)
+    with Shard(entry.rgbd_path) as shard:
+        assert shard.kind.name == "rgbd" and shard.num_views == 3
+        assert RGBDConfig.from_json(shard.attrs()["rgbd_config"]) == rgbd
+        poses = shard.array("cam_from_obj")
+        for view in range(3):
+            rgb, depth = shard.rgb(view), shard.depth(view)
+            assert rgb.shape == (64, 64, 3) and rgb.dtype == np.uint8 and rgb.std() > 5
+            expected = ray_cast_depth(mesh, shard.K, poses[view], 64, 64)
+            on = depth > 0
+            assert on.sum() > 100
+            # Object pixels hold the object's depth; clutter may hide some, never add any.
+            assert (expected[on] > 0).mean() > 0.97
+            both = on & (expected > 0)
+            assert np.median(np.abs(depth[both] - expected[both]) / expected[both]) < 1e-3
+    again = render_cache(cad_dir, tmp_path / "cache", config, QUIET, rgbd=rgbd)
+    assert again.cached == ["chair"]

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rgb2cad.cache.atomic import write_text_atomic
-from rgb2cad.cache.render_shard import FORMAT_VERSION
+from rgb2cad.cache.shards import FORMAT_VERSION
 
 INDEX_NAME = "index.json"
 
@@ -15,9 +15,10 @@ INDEX_NAME = "index.json"
 @dataclass(frozen=True)
 class CacheEntry:
     object_id: str
-    shard_path: Path  # absolute
+    shard_path: Path  # absolute; the depth grid
     mesh_path: str  # relative to the CAD folder the cache was rendered from
     num_views: int
+    rgbd_path: Path | None = None  # absolute; colour views, when rendered
 
 
 def write_render_index(cache_dir: Path, render_config_json: str, cad_dir: Path,
@@ -46,5 +47,6 @@ def read_render_index(cache_dir: Path) -> list[CacheEntry]:
         objects = index["objects"]
     except (ValueError, KeyError) as exc:
         raise ValueError(f"{path}: damaged index ({exc}); run `rgb2cad render` again") from None
-    return [CacheEntry(oid, cache_dir / e["shard"], e["mesh_path"], int(e["num_views"]))
+    return [CacheEntry(oid, cache_dir / e["shard"], e["mesh_path"], int(e["num_views"]),
+                       cache_dir / e["rgbd_shard"] if e.get("rgbd_shard") else None)
             for oid, e in sorted(objects.items())]

@@ -53,20 +53,25 @@ def _setup_scene(bpy, job: dict):
     render.threads_mode = "FIXED" if job.get("threads") else "AUTO"
     if job.get("threads"):
         render.threads = int(job["threads"])
+    colour = job.get("kind") == "rgbd"
     cycles = scene.cycles
     cycles.device = "CPU"
-    cycles.samples = 1
+    cycles.samples = int(job.get("samples", 1)) if colour else 1
     cycles.use_adaptive_sampling = False
     cycles.use_denoising = False
-    cycles.max_bounces = 0
-    # A near-zero pixel filter puts the single sample at the pixel centre, so depth is the
-    # surface hit by the ray through (j + 0.5, i + 0.5) and edges are not smeared.
-    cycles.filter_width = 0.01
+    cycles.max_bounces = 4 if colour else 0
+    # Depth: a near-zero pixel filter puts the single sample at the pixel centre, so depth is
+    # the surface hit by the ray through (j + 0.5, i + 0.5) and edges are not smeared. Colour
+    # keeps Blender's anti-aliasing filter.
+    cycles.filter_width = 1.5 if colour else 0.01
     cycles.seed = 0
     view_layer = scene.view_layers[0]
     view_layer.use_pass_z = True
+    view_layer.use_pass_object_index = colour
     # Depth only: without the colour pass the EXR is a fifth of the size to write and read.
-    view_layer.use_pass_combined = False
+    view_layer.use_pass_combined = colour
+    if colour:
+        scene.view_settings.view_transform = "Standard"  # plain sRGB, applied by the packer
     image = render.image_settings
     image.media_type = "MULTI_LAYER_IMAGE"
     image.file_format = "OPEN_EXR_MULTILAYER"
@@ -107,7 +112,10 @@ def _load_job(bpy, job_dir: Path):
     scene, camera = _setup_scene(bpy, job)
     arrays = np.load(job_dir / "mesh.npz")
     mesh = _build_mesh(bpy, arrays["vertices"], arrays["faces"])
-    scene.collection.objects.link(bpy.data.objects.new("cad", mesh))
+    cad_object = bpy.data.objects.new("cad", mesh)
+    scene.collection.objects.link(cad_object)
+    if job.get("kind") == "rgbd":
+        job["_appearance"] = _setup_appearance(bpy, scene, cad_object, job)
     return job, scene, camera
 
 
@@ -120,6 +128,8 @@ def _render_views(bpy, scene, camera, job: dict, exr_dir: Path, on_view) -> list
     exr_dir.mkdir(exist_ok=True)
     rendered = []
     for i, pose in enumerate(world_from_cam_gl):
+        if "_appearance" in job:
+            _apply_view_look(job["_appearance"], job["views"][i])
         camera.matrix_world = Matrix(pose.tolist())
         bpy.context.view_layer.update()
         rendered.append(np.array(camera.matrix_world))
@@ -127,6 +137,72 @@ def _render_views(bpy, scene, camera, job: dict, exr_dir: Path, on_view) -> list
         bpy.ops.render.render(write_still=True)
         on_view(i)
     return rendered
+
+
+def _noise_material(bpy, name: str):
+    """Principled BSDF whose base colour mixes two colours by a noise texture; returns the
+    material and the nodes that each view sets."""
+    mat = bpy.data.materials.new(name)
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    bsdf = nodes["Principled BSDF"]
+    noise = nodes.new("ShaderNodeTexNoise")
+    mix = nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    links.new(noise.outputs["Fac"], mix.inputs["Factor"])
+    links.new(mix.outputs["Result"], bsdf.inputs["Base Color"])
+    return mat, {"bsdf": bsdf, "noise": noise, "mix": mix}
+
+
+def _set_material(nodes: dict, look: dict) -> None:
+    nodes["mix"].inputs["A"].default_value = (*look["colors"][0], 1.0)
+    nodes["mix"].inputs["B"].default_value = (*look["colors"][1], 1.0)
+    nodes["noise"].inputs["Scale"].default_value = look["noise_scale"]
+    nodes["bsdf"].inputs["Roughness"].default_value = look["roughness"]
+    nodes["bsdf"].inputs["Metallic"].default_value = look["metallic"]
+
+
+def _setup_appearance(bpy, scene, cad_object, job: dict) -> dict:
+    """Materials, lights, world and clutter objects whose settings each view changes."""
+    cad_object.pass_index = 1  # the object mask is where the index pass is 1
+    mat, mat_nodes = _noise_material(bpy, "cad")
+    cad_object.data.materials.append(mat)
+    world = bpy.data.worlds.new("world")
+    scene.world = world
+    background = world.node_tree.nodes["Background"]
+    lights = []
+    for i in range(len(job["views"][0]["lights"])):
+        light = bpy.data.objects.new(f"light{i}", bpy.data.lights.new(f"light{i}", "POINT"))
+        scene.collection.objects.link(light)
+        lights.append(light)
+    clutter = []
+    shapes = ("primitive_cube_add", "primitive_uv_sphere_add", "primitive_cylinder_add",
+              "primitive_torus_add", "primitive_cone_add")
+    for i in range(len(job["views"][0]["clutter"])):
+        getattr(bpy.ops.mesh, shapes[i % len(shapes)])()
+        obj = bpy.context.active_object
+        obj.name = f"clutter{i}"
+        cmat, cnodes = _noise_material(bpy, f"clutter{i}")
+        obj.data.materials.append(cmat)
+        clutter.append((obj, cnodes))
+    return {"material": mat_nodes, "background": background, "lights": lights,
+            "clutter": clutter}
+
+
+def _apply_view_look(scene_parts: dict, look: dict) -> None:
+    _set_material(scene_parts["material"], look["object"])
+    scene_parts["background"].inputs["Color"].default_value = (*look["world_color"], 1.0)
+    scene_parts["background"].inputs["Strength"].default_value = look["world_strength"]
+    for light, spec in zip(scene_parts["lights"], look["lights"], strict=True):
+        light.location = spec["location"]
+        light.data.energy = spec["energy"]
+        light.data.color = spec["color"]
+        light.data.shadow_soft_size = spec["radius"]
+    for (obj, nodes), spec in zip(scene_parts["clutter"], look["clutter"], strict=True):
+        obj.hide_render = not spec["visible"]
+        obj.location = spec["location"]
+        obj.rotation_euler = spec["rotation"]
+        obj.scale = spec["scale"]
+        _set_material(nodes, spec)
 
 
 def _silence_stdout():

@@ -1,15 +1,17 @@
-"""The render stage: a folder of CAD files to a content-addressed cache of depth shards.
+"""The render stage: a folder of CAD files to a content-addressed cache of view shards.
 
 Layout of the cache folder (docs/formats.md):
     index.json            objects of the last run and their shards, failures with reasons
-    render_config.json    the RenderConfig of the last run
-    shards/<key>.h5       one shard per (mesh content, render config)
-    exr/<object_id>/      EXRs, only with keep_exr
+    render_config.json    the settings of the last run (RenderConfig and RGBDConfig)
+    shards/<key>.h5       depth grid, one per (mesh content, render config)
+    rgbd/<key>.h5         colour views with object depth, one per (mesh content, rgbd config)
+    exr/<object_id>/<kind>/  EXRs (kind: depth, rgbd), only with keep_exr
     work/                 scratch folders of running jobs
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
@@ -22,12 +24,21 @@ from tqdm import tqdm
 
 from rgb2cad.cache.atomic import remove_stale_temporaries, write_text_atomic
 from rgb2cad.cache.render_index import write_render_index
-from rgb2cad.cache.render_shard import cache_key, check_render_shard
+from rgb2cad.cache.shards import DEPTH, RGBD, ShardKind, cache_key, check_shard
+from rgb2cad.pipeline.appearance import RGBDConfig
 from rgb2cad.pipeline.meshes import CadFile, MeshError, file_sha256, find_cad_files, load_mesh
 from rgb2cad.pipeline.render_config import RenderConfig
-from rgb2cad.pipeline.render_jobs import ObjectJob, RenderError, render_object
+from rgb2cad.pipeline.render_jobs import (
+    ObjectJob,
+    RenderError,
+    depth_plan,
+    render_object,
+    rgbd_view_plan,
+)
 
 log = logging.getLogger(__name__)
+SHARD_FOLDERS = {DEPTH.name: "shards", RGBD.name: "rgbd"}
+
 
 @dataclass(frozen=True)
 class RenderOptions:
@@ -40,14 +51,16 @@ class RenderOptions:
     exr_codec: str = "NONE"  # the EXRs are read once and deleted: compressing them costs time
     progress: bool = True
 
-    def object_timeout(self, num_views: int) -> float:
-        return self.timeout_s if self.timeout_s is not None else 120.0 + 0.5 * num_views
+    def object_timeout(self, num_views: int, seconds_per_view: float = 0.5) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        return 120.0 + seconds_per_view * num_views
 
 
 @dataclass
 class RenderSummary:
-    rendered: list[str] = field(default_factory=list)
-    cached: list[str] = field(default_factory=list)
+    rendered: list[str] = field(default_factory=list)  # object ids that got a new shard
+    cached: list[str] = field(default_factory=list)  # object ids whose shards were complete
     failed: dict[str, str] = field(default_factory=dict)  # object id -> reason
     views_rendered: int = 0
     seconds: float = 0.0
@@ -57,9 +70,12 @@ class RenderSummary:
         return not self.failed
 
 
-def index_entry(cad: CadFile, mesh_sha256: str, key: str, num_views: int) -> dict:
-    return {"shard": f"shards/{key}.h5", "mesh_path": cad.rel_path, "mesh_sha256": mesh_sha256,
-            "num_views": num_views}
+@dataclass
+class _Task:
+    kind: ShardKind
+    key: str
+    objects: list[tuple[CadFile, str]]  # the files with these bytes: rendered once, shared
+    num_views: int
 
 
 def render_cache(
@@ -68,32 +84,39 @@ def render_cache(
     config: RenderConfig | None = None,
     options: RenderOptions | None = None,
     worker_argv: list[str] | None = None,
+    rgbd: RGBDConfig | None = None,
 ) -> RenderSummary:
     """Render every CAD file under `cad_dir` into the cache at `out_dir`; returns a summary.
 
-    One bad mesh or one Blender crash fails that object only. Complete shards whose key
-    matches are skipped unless options.force; damaged ones are rendered again.
+    Renders the depth grid of `config` and, when `rgbd.views > 0`, that many randomised colour
+    views with aligned object depth. One bad mesh or one Blender crash fails that object only.
+    Complete shards whose key matches are skipped unless options.force; damaged ones are
+    rendered again.
     """
     config = config or RenderConfig()
     options = options or RenderOptions()
+    rgbd = rgbd or RGBDConfig()
     start = time.perf_counter()
     cad_dir, out_dir = Path(cad_dir).resolve(), Path(out_dir)
-    (out_dir / "shards").mkdir(parents=True, exist_ok=True)
-    stale = remove_stale_temporaries(out_dir / "shards") + remove_stale_temporaries(out_dir)
-    if stale:
-        log.info("removed %d half-written file(s) of an interrupted run", stale)
+    for folder in SHARD_FOLDERS.values():
+        (out_dir / folder).mkdir(parents=True, exist_ok=True)
+    stale = sum(remove_stale_temporaries(out_dir / f) for f in SHARD_FOLDERS.values())
+    if stale + remove_stale_temporaries(out_dir):
+        log.info("removed half-written file(s) of an interrupted run")
     shutil.rmtree(out_dir / "work", ignore_errors=True)
-    write_text_atomic(out_dir / "render_config.json", config.to_json() + "\n")
+    settings = {"render_config": json.loads(config.to_json()),
+                "rgbd_config": json.loads(rgbd.to_json())}
+    write_text_atomic(out_dir / "render_config.json", json.dumps(settings, indent=1) + "\n")
 
-    summary = RenderSummary()
-    entries: dict[str, dict] = {}
-    # key -> the objects with those mesh bytes: rendered once, shared by all of them.
-    todo: dict[str, list[tuple[CadFile, str]]] = {}
-    config_json = config.to_json()
-    num_views = config.num_views()
     cad_files = find_cad_files(cad_dir)
     if not cad_files:
         raise MeshError(f"{cad_dir}: no CAD files (obj, ply, stl, off, glb, gltf) found")
+    summary = RenderSummary()
+    kinds = [(DEPTH, config.to_json(), config.num_views())]
+    if rgbd.views > 0:
+        kinds.append((RGBD, rgbd.to_json(), rgbd.views))
+    entries: dict[str, dict] = {}
+    tasks: dict[str, _Task] = {}
     for cad in cad_files:
         try:
             sha = file_sha256(cad.path)
@@ -101,43 +124,62 @@ def render_cache(
             summary.failed[cad.object_id] = f"{cad.path}: cannot read ({exc.strerror})"
             log.error("%s", summary.failed[cad.object_id])
             continue
-        key = cache_key(sha, config_json)
-        if key in todo:
-            todo[key].append((cad, sha))
-            continue
-        shard = out_dir / "shards" / f"{key}.h5"
-        problem = "forced" if options.force else check_render_shard(shard, key)
-        if problem is None:
+        entries[cad.object_id] = {"mesh_path": cad.rel_path, "mesh_sha256": sha,
+                                  "num_views": config.num_views()}
+        fresh = False
+        for kind, config_json, num_views in kinds:
+            key = cache_key(sha, config_json, kind)
+            rel = f"{SHARD_FOLDERS[kind.name]}/{key}.h5"
+            entries[cad.object_id][f"{'rgbd_' if kind is RGBD else ''}shard"] = rel
+            if key in tasks:
+                tasks[key].objects.append((cad, sha))
+                fresh = True
+                continue
+            problem = "forced" if options.force else check_shard(out_dir / rel, kind, key)
+            if problem is None:
+                continue
+            if problem not in ("missing", "forced"):
+                log.warning("%s: %s is %s; rendering it again", cad.object_id, rel, problem)
+            tasks[key] = _Task(kind, key, [(cad, sha)], num_views)
+            fresh = True
+        if rgbd.views > 0:
+            entries[cad.object_id]["rgbd_views"] = rgbd.views
+        if not fresh:
             summary.cached.append(cad.object_id)
-            entries[cad.object_id] = index_entry(cad, sha, key, num_views)
-            continue
-        if problem not in ("missing", "forced"):
-            log.warning("%s: shard %s is %s; rendering it again", cad.object_id, shard, problem)
-        todo[key] = [(cad, sha)]
+    pending = {oid for task in tasks.values() for oid in (c.object_id for c, _ in task.objects)}
+    ready = {oid: e for oid, e in entries.items() if oid not in pending}
+    write_render_index(out_dir, config.to_json(), cad_dir, ready, summary.failed)
 
     threads = max(1, (os.cpu_count() or 1) // options.workers)
-    bar = tqdm(total=num_views * len(todo), unit="view", disable=not options.progress or not todo,
-               dynamic_ncols=True, desc=f"objects 0/{len(todo)}")
+    total_views = sum(t.num_views for t in tasks.values())
+    objects_todo = len(pending)
+    bar = tqdm(total=total_views, unit="view", disable=not options.progress or not tasks,
+               dynamic_ncols=True, desc=f"objects 0/{objects_todo}")
 
-    def task(key: str) -> int:
-        cad, sha = todo[key][0]
+    def run(task: _Task) -> int:
+        cad, sha = task.objects[0]
         mesh = load_mesh(cad.path)
-        job = ObjectJob(cad.object_id, cad.rel_path, sha, out_dir / "shards" / f"{key}.h5",
-                        out_dir / "work" / f"{key}-{os.getpid()}",
-                        out_dir / "exr" / cad.object_id if options.keep_exr else None)
-        return render_object(job, mesh, config, threads=threads,
-                             timeout_s=options.object_timeout(num_views),
+        plan = depth_plan(config, mesh) if task.kind is DEPTH else rgbd_view_plan(rgbd, mesh, sha)
+        folder = SHARD_FOLDERS[task.kind.name]
+        keep = out_dir / "exr" / cad.object_id / task.kind.name if options.keep_exr else None
+        job = ObjectJob(cad.object_id, cad.rel_path, sha, out_dir / folder / f"{task.key}.h5",
+                        out_dir / "work" / f"{task.key}-{os.getpid()}", keep)
+        per_view = 0.5 if task.kind is DEPTH else 10.0 * rgbd.samples / 16
+        return render_object(job, mesh, plan, threads=threads,
+                             timeout_s=options.object_timeout(task.num_views, per_view),
                              on_view=lambda: bar.update(1), worker_argv=worker_argv,
                              exr_codec=options.exr_codec)
 
+    remaining = {oid: sum(1 for t in tasks.values() for c, _ in t.objects if c.object_id == oid)
+                 for oid in pending}
     with ThreadPoolExecutor(max_workers=options.workers) as pool:
-        futures = {pool.submit(task, key): key for key in todo}
-        for done, future in enumerate(as_completed(futures), start=1):
-            key = futures[future]
-            bar.set_description(f"objects {done}/{len(todo)}")
-            first, _ = todo[key][0]
+        futures = {pool.submit(run, task): task for task in tasks.values()}
+        for future in as_completed(futures):
+            task = futures[future]
+            first, _ = task.objects[0]
             try:
                 summary.views_rendered += future.result()
+                reason = None
             except Exception as exc:  # a bad mesh, a Blender crash or anything else: one object
                 if isinstance(exc, MeshError):
                     reason = str(exc)
@@ -146,15 +188,19 @@ def render_cache(
                 else:
                     reason = f"{first.path}: unexpected {type(exc).__name__}: {exc}"
                 log.error("%s", reason)
-                for cad, _ in todo[key]:
-                    summary.failed[cad.object_id] = reason
-                continue
-            for i, (cad, sha) in enumerate(todo[key]):
-                (summary.cached if i else summary.rendered).append(cad.object_id)
-                entries[cad.object_id] = index_entry(cad, sha, key, num_views)
-            write_render_index(out_dir, config_json, cad_dir, entries, summary.failed)
+            for i, (cad, _) in enumerate(task.objects):
+                oid = cad.object_id
+                if reason is not None:
+                    summary.failed[oid] = reason
+                remaining[oid] -= 1
+                if remaining[oid] == 0 and oid not in summary.failed:
+                    (summary.cached if i else summary.rendered).append(oid)
+                    ready[oid] = entries[oid]
+            bar.set_description(f"objects {sum(1 for v in remaining.values() if v == 0)}"
+                                f"/{objects_todo}")
+            write_render_index(out_dir, config.to_json(), cad_dir, ready, summary.failed)
     bar.close()
     shutil.rmtree(out_dir / "work", ignore_errors=True)
-    write_render_index(out_dir, config_json, cad_dir, entries, summary.failed)
+    write_render_index(out_dir, config.to_json(), cad_dir, ready, summary.failed)
     summary.seconds = time.perf_counter() - start
     return summary

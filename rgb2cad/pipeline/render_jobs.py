@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rgb2cad.cache.render_shard import RenderShardWriter, ShardMeta
+from rgb2cad.cache.shards import DEPTH, RGBD, ShardKind, ShardMeta, ShardWriter
 from rgb2cad.geometry.camera import invert_pose, opencv_from_blender_camera
+from rgb2cad.pipeline.appearance import RGBDConfig, rgbd_plan
 from rgb2cad.pipeline.blender_worker import PROGRESS_PREFIX
-from rgb2cad.pipeline.exr import read_exr_depth
+from rgb2cad.pipeline.exr import read_exr_depth, read_exr_rgbd
 from rgb2cad.pipeline.meshes import Mesh
-from rgb2cad.pipeline.render_config import RenderConfig, ViewGrid, view_grid
+from rgb2cad.pipeline.render_config import RenderConfig, view_grid
 
 
 def default_worker_argv() -> list[str]:
@@ -40,11 +41,39 @@ class ObjectJob:
     keep_exr_dir: Path | None = None
 
 
-def clip_range(grid: ViewGrid, bounds: np.ndarray) -> tuple[float, float]:
+@dataclass(frozen=True)
+class ViewPlan:
+    """Everything one object's render needs besides the mesh."""
+
+    kind: ShardKind
+    config_json: str
+    size: int
+    K: np.ndarray  # (3, 3)
+    cam_from_obj: np.ndarray  # (N, 4, 4)
+    arrays: dict  # per-shard arrays written at finish besides K and cam_from_obj
+    job_extra: dict  # extra fields of job.json (e.g. the looks of colour views)
+
+
+def depth_plan(config: RenderConfig, mesh: Mesh) -> ViewPlan:
+    grid = view_grid(config, mesh.bounds)
+    return ViewPlan(DEPTH, config.to_json(), config.size, config.K(), grid.cam_from_obj,
+                    {"azimuth": grid.azimuth, "elevation": grid.elevation,
+                     "distance": grid.distance}, {})
+
+
+def rgbd_view_plan(config: RGBDConfig, mesh: Mesh, mesh_sha256: str) -> ViewPlan:
+    poses, looks = rgbd_plan(config, mesh.bounds, mesh_sha256)
+    return ViewPlan(RGBD, config.to_json(), config.size, config.K(), poses, {},
+                    {"kind": "rgbd", "samples": config.samples, "views": looks})
+
+
+def clip_range(cam_from_obj: np.ndarray, bounds: np.ndarray) -> tuple[float, float]:
     """Near and far clip distances that keep the whole mesh between them in every view."""
     radius = 0.5 * float(np.linalg.norm(bounds[1] - bounds[0]))
-    near = 0.5 * (float(grid.distance.min()) - radius)
-    far = 2.0 * (float(grid.distance.max()) + radius)
+    centre = bounds.mean(axis=0)
+    dist = np.linalg.norm(invert_pose(cam_from_obj)[:, :3, 3] - centre, axis=1)
+    near = 0.5 * (float(dist.min()) - radius)
+    far = 4.0 * (float(dist.max()) + radius)  # room for the clutter of colour views
     return max(near, 1e-6 * far), far
 
 
@@ -82,8 +111,8 @@ def _run_worker(
         raise RenderError(f"Blender crashed ({how}): {tail[0][:200]}")
 
 
-def write_job_dir(job_dir: Path, object_id: str, mesh: Mesh, config: RenderConfig,
-                  grid: ViewGrid, threads: int, exr_codec: str = "NONE") -> None:
+def write_job_dir(job_dir: Path, object_id: str, mesh: Mesh, plan: ViewPlan, threads: int,
+                  exr_codec: str = "NONE") -> None:
     """Write what a Blender worker reads: job.json (camera, settings) and mesh.npz."""
     if job_dir.exists():
         shutil.rmtree(job_dir)
@@ -92,12 +121,13 @@ def write_job_dir(job_dir: Path, object_id: str, mesh: Mesh, config: RenderConfi
              faces=mesh.faces.astype(np.int32))
     spec = {
         "object_id": object_id,
-        "size": config.size,
-        "K": config.K().tolist(),
-        "world_from_cam_cv": invert_pose(grid.cam_from_obj).tolist(),
-        "clip": clip_range(grid, mesh.bounds),
+        "size": plan.size,
+        "K": plan.K.tolist(),
+        "world_from_cam_cv": invert_pose(plan.cam_from_obj).tolist(),
+        "clip": clip_range(plan.cam_from_obj, mesh.bounds),
         "threads": threads,
         "exr_codec": exr_codec,
+        **plan.job_extra,
     }
     (job_dir / "job.json").write_text(json.dumps(spec))
 
@@ -105,7 +135,7 @@ def write_job_dir(job_dir: Path, object_id: str, mesh: Mesh, config: RenderConfi
 def render_object(
     job: ObjectJob,
     mesh: Mesh,
-    config: RenderConfig,
+    plan: ViewPlan,
     *,
     threads: int,
     timeout_s: float,
@@ -118,17 +148,20 @@ def render_object(
     Each view's EXR is packed into the shard as soon as Blender has written it, so packing
     overlaps rendering and scratch space stays small.
     """
-    grid = view_grid(config, mesh.bounds)
-    num_views = len(grid.azimuth)
+    num_views = len(plan.cam_from_obj)
     exr_dir = job.job_dir / "exr"
     try:
-        write_job_dir(job.job_dir, job.object_id, mesh, config, grid, threads, exr_codec)
+        write_job_dir(job.job_dir, job.object_id, mesh, plan, threads, exr_codec)
         job.shard_path.parent.mkdir(parents=True, exist_ok=True)
-        with RenderShardWriter(job.shard_path, num_views, config.size, config.size) as writer:
+        with ShardWriter(job.shard_path, plan.kind, num_views, plan.size, plan.size) as writer:
 
             def pack(i: int) -> None:
                 exr = exr_dir / f"view_{i:05d}.exr"
-                writer.write_view(i, read_exr_depth(exr))
+                if plan.kind is RGBD:
+                    rgb, depth = read_exr_rgbd(exr)
+                    writer.write_view(i, rgb=rgb, depth=depth)
+                else:
+                    writer.write_view(i, depth=read_exr_depth(exr))
                 if job.keep_exr_dir is None:
                     exr.unlink()
                 on_view()
@@ -143,12 +176,12 @@ def render_object(
             # float32.
             rendered = invert_pose(
                 opencv_from_blender_camera(np.asarray(result["world_from_cam_blender"])))
-            if np.abs(rendered - grid.cam_from_obj).max() > 1e-4 * grid.distance.max() + 1e-5:
+            scale = float(np.abs(plan.cam_from_obj[:, :3, 3]).max())
+            if np.abs(rendered - plan.cam_from_obj).max() > 1e-4 * scale + 1e-5:
                 raise RenderError("Blender's camera poses differ from the requested ones")
-            meta = ShardMeta(job.object_id, job.mesh_path, job.mesh_sha256, config.to_json(),
-                             result["blender_version"])
-            writer.finish(meta, config.K(), grid.cam_from_obj, grid.azimuth, grid.elevation,
-                          grid.distance)
+            meta = ShardMeta(plan.kind, job.object_id, job.mesh_path, job.mesh_sha256,
+                             plan.config_json, result["blender_version"])
+            writer.finish(meta, K=plan.K, cam_from_obj=plan.cam_from_obj, **plan.arrays)
         if job.keep_exr_dir is not None:
             if job.keep_exr_dir.exists():
                 shutil.rmtree(job.keep_exr_dir)

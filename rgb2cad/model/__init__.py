@@ -1,0 +1,1 @@
+"""Networks, losses and training of the quadruplet network (docs/method.md)."""
