@@ -134,5 +134,73 @@ def render(ctx, cad_dir, out_dir, az_step, el_step, size, fov_deg, distances, up
         ctx.exit(1)
 
 
+@main.command()
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("rgb2cad-cache"), show_default=True, help="Render cache to train on.")
+@click.option("--out", "run_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("runs/default"), show_default=True,
+              help="Run folder: config.json, log.jsonl, checkpoint.pt, model.pt, losses.png.")
+@click.option("--mode", type=click.Choice(["alternate", "joint", "baseline-a", "zdda"]),
+              default="alternate", show_default=True,
+              help="alternate: the paper's three-step schedule; joint: all losses at once; "
+                   "baseline-a: depth network only, applied to photos; zdda: only local "
+                   "feature alignment on all cells.")
+@click.option("--steps", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option("--phases", default="0.4,0.3,0.3", show_default=True,
+              help="Lengths of alternate's steps (1) depth, (2) RGB branch, (3) joint, "
+                   "as fractions of --steps.")
+@click.option("--backbone", type=click.Choice(["efficientnet-lite0", "vgg16", "tiny"]),
+              default="efficientnet-lite0", show_default=True)
+@click.option("--weights", type=click.Path(dir_okay=False, path_type=Path),
+              help="Backbone weights: torchvision's VGG16 ImageNet state dict for vgg16 "
+                   "(without it vgg16 starts from random weights); efficientnet-lite0 uses "
+                   "the packaged ImageNet weights.")
+@click.option("--descriptor-dim", type=click.IntRange(min=4), default=2048, show_default=True)
+@click.option("--batch", type=click.IntRange(min=1), default=4, show_default=True)
+@click.option("--size", type=click.IntRange(min=32), default=224, show_default=True,
+              help="Network input side, px (multiple of 16).")
+@click.option("--lr", type=float, default=1e-3, show_default=True)
+@click.option("--rgbd", default="synthetic", show_default=True,
+              help="RGB-D pairs for branches C and D: synthetic (the cache's colour views), "
+                   "folder:DIR (real pairs) or pix3d:DIR.")
+@click.option("--device", default="auto", show_default=True, help="cpu, cuda or auto.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--workers", type=click.IntRange(min=0), default=2, show_default=True,
+              help="Data-loader processes.")
+@click.option("--checkpoint-every", type=click.IntRange(min=1), default=50, show_default=True)
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
+@click.pass_context
+def train(ctx, cache_dir, run_dir, mode, steps, phases, backbone, weights, descriptor_dim, batch,
+          size, lr, rgbd, device, seed, workers, checkpoint_every, resume) -> None:
+    """Train the quadruplet network on a render cache.
+
+    Branches A and B (two depth renders of one object) learn keypoints and descriptors with
+    the triplet, relative-pose and mask losses; branch D (RGB) learns to reproduce branch C
+    (depth) on aligned RGB-D pairs. Writes RUN/model.pt for export and estimate.
+    """
+    from rgb2cad.model.network import NetworkConfig
+    from rgb2cad.model.train import TrainConfig, TrainError
+    from rgb2cad.model.train import train as run_training
+
+    try:
+        phase_lengths = _floats(phases)
+        if len(phase_lengths) != 3:
+            raise click.BadParameter("--phases takes three numbers")
+        config = TrainConfig(mode=mode, steps=steps, phases=phase_lengths, batch=batch,
+                             size=size, lr=lr, weights=str(weights) if weights else None,
+                             rgbd=rgbd, device=device, seed=seed, workers=workers,
+                             checkpoint_every=checkpoint_every,
+                             network=NetworkConfig(backbone=backbone,
+                                                   descriptor_dim=descriptor_dim))
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    try:
+        model = run_training(cache_dir, run_dir, config, resume=resume,
+                             progress=not ctx.obj["quiet"])
+    except (TrainError, FileNotFoundError) as exc:
+        raise click.ClickException(str(exc)) from None
+    click.echo(f"trained {steps} steps ({mode}, {backbone}); model: {model}")
+
+
 if __name__ == "__main__":
     main()

@@ -32,3 +32,18 @@ def tiny_cache(tmp_path_factory) -> Path:
     summary = render_cache(cad_dir, root / "cache", TINY_CONFIG, RenderOptions(progress=False))
     assert summary.ok, summary.failed
     return root / "cache"
+
+
+@pytest.fixture(scope="session")
+def train_cache(tmp_path_factory) -> Path:
+    """Chair and mug: a 30-degree depth grid and a few colour views, all 64 x 64 px."""
+    from rgb2cad.pipeline.appearance import RGBDConfig
+
+    root = tmp_path_factory.mktemp("train_cache")
+    cad_dir = write_builtin_objects(root / "cad", ["chair", "mug"])
+    config = RenderConfig(az_step_deg=30.0, el_step_deg=30.0, size=64, distance_factors=(1.2,))
+    rgbd = RGBDConfig(views=6, size=64, samples=2, clutter=2)
+    summary = render_cache(cad_dir, root / "cache", config, RenderOptions(progress=False),
+                           rgbd=rgbd)
+    assert summary.ok, summary.failed
+    return root / "cache"

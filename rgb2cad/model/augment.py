@@ -1,0 +1,78 @@
+"""Image augmentation that keeps intrinsics exact (K is updated, never guessed).
+
+Geometric changes act on aligned colour and depth together; photometric ones on colour only;
+sensor noise on depth only (for training with real RGB-D pairs).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def scale_crop_matrix(x0: float, y0: float, crop: float, out_size: int) -> np.ndarray:
+    """(3, 3) pixel map from an image to the `out_size` square resampled from its square crop
+    with top-left pixel centre (x0, y0) and side `crop` pixels, in OpenCV pixel coordinates
+    (pixel centres at integers): u' = (u - x0 + 0.5) * s - 0.5 with s = out_size / crop."""
+    s = out_size / crop
+    return np.array([[s, 0.0, (0.5 - x0) * s - 0.5], [0.0, s, (0.5 - y0) * s - 0.5],
+                     [0.0, 0.0, 1.0]])
+
+
+def warp(image: np.ndarray, new_from_old: np.ndarray, out_size: int, nearest: bool) -> np.ndarray:
+    """Resample `image` (H, W[, C]) through the pixel map (3, 3) onto an out_size square."""
+    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.warpAffine(image, new_from_old[:2], (out_size, out_size), flags=flags,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def random_scale_crop(rng: np.random.Generator, height: int, width: int, out_size: int,
+                      zoom: tuple[float, float] = (0.8, 1.25),
+                      shift: float = 0.1) -> np.ndarray:
+    """A random square crop (zoomed by `zoom`, moved by up to `shift` of its side) of an image,
+    as the (3, 3) pixel map onto the out_size output."""
+    side = min(height, width) / rng.uniform(*zoom)
+    x0 = (width - side) / 2 + rng.uniform(-shift, shift) * side
+    y0 = (height - side) / 2 + rng.uniform(-shift, shift) * side
+    return scale_crop_matrix(x0, y0, side, out_size)
+
+
+def jitter_colour(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Brightness, contrast, saturation and hue jitter, blur and noise of a uint8 image."""
+    img = rgb.astype(np.float32) / 255.0
+    img = img * rng.uniform(0.7, 1.3)  # brightness
+    mean = img.mean()
+    img = (img - mean) * rng.uniform(0.7, 1.3) + mean  # contrast
+    grey = img.mean(axis=-1, keepdims=True)
+    img = (img - grey) * rng.uniform(0.6, 1.4) + grey  # saturation
+    img = np.clip(img, 0.0, 1.0)
+    hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+    hsv[..., 0] = (hsv[..., 0] + rng.uniform(-15, 15)) % 360.0
+    img = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    if rng.uniform() < 0.3:
+        img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.3, 1.2))
+    img = img + rng.normal(0.0, rng.uniform(0.0, 0.03), img.shape).astype(np.float32)
+    return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+def sensor_noise(depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Make a clean rendered depth map (H, W) look like a depth sensor's: pixels dropped at
+    depth edges, holes, depth-dependent Gaussian noise, quantisation."""
+    d = depth.astype(np.float32).copy()
+    valid = d > 0
+    if not valid.any():
+        return d
+    scale = float(np.median(d[valid]))
+    gy, gx = np.gradient(d)
+    edges = (np.hypot(gx, gy) > 0.05 * scale) | (cv2.dilate(valid.astype(np.uint8), None) !=
+                                                 cv2.erode(valid.astype(np.uint8), None))
+    drop = edges & (rng.uniform(size=d.shape) < 0.6)
+    for _ in range(rng.integers(0, 4)):  # a few holes
+        cy, cx = rng.integers(0, d.shape[0]), rng.integers(0, d.shape[1])
+        r = rng.integers(2, max(3, d.shape[0] // 12))
+        yy, xx = np.ogrid[: d.shape[0], : d.shape[1]]
+        drop |= (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
+    noisy = d + rng.normal(0.0, 1.0, d.shape).astype(np.float32) * 0.003 * d * d / scale
+    step = 0.002 * scale
+    noisy = np.round(noisy / step) * step
+    return np.where(valid & ~drop, noisy, 0.0).astype(np.float32)

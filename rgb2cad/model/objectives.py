@@ -1,0 +1,104 @@
+"""From network outputs and a batch of quadruplets to the paper's losses.
+
+The sampling (correspondences, triplets, C's keypoints) lives here; the loss formulas are the
+pure functions of `losses.py`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from rgb2cad.model.correspondence import cell_points, match_cells
+from rgb2cad.model.losses import (
+    consistency_loss,
+    local_l2_loss,
+    mask_loss,
+    rel_pose_loss,
+    triplet_loss,
+)
+from rgb2cad.model.transforms import invert_pose
+
+
+@dataclass(frozen=True)
+class ObjectiveConfig:
+    match_threshold: float = 0.1  # nearest cell in 3D within this fraction of the object size
+    negative_min: float = 0.2  # negatives lie at least this far (fraction of the size)
+    triplets: int = 64  # anchors per pair
+    top_k: int = 100  # C's keypoints that L_local_l2 aligns
+    hard_negatives: bool = True  # the closest-in-descriptor of the far cells, else random
+
+
+def flatten_cells(x: torch.Tensor) -> torch.Tensor:
+    """(B, C, h, w) -> (B, h*w, C), cells row-major."""
+    return x.flatten(2).transpose(1, 2)
+
+
+def depth_pair_losses(out_a: dict, out_b: dict, batch: dict, cfg: ObjectiveConfig,
+                      generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """L_triplet, L_rel_pose and the mask loss of branches A and B (means over the batch)."""
+    pa, va = cell_points(batch["depth_a"], batch["K_a"])
+    pb, vb = cell_points(batch["depth_b"], batch["K_b"])
+    b_from_a = batch["pose_b"] @ invert_pose(batch["pose_a"])
+    matches = match_cells(pa, va, pb, vb, b_from_a, batch["size"].view(-1), cfg.match_threshold)
+    desc_a, desc_b = flatten_cells(out_a["desc"]), flatten_cells(out_b["desc"])
+    prob_a, prob_b = out_a["prob"].flatten(1), out_b["prob"].flatten(1)
+    rel, trip = [], []
+    for i in range(pa.shape[0]):
+        ok = matches.valid[i].nonzero().squeeze(1)
+        j = matches.index_b[i, ok]
+        weights = prob_a[i, ok] + prob_b[i, j]
+        p = matches.points_a[i, ok]
+        q = matches.points_b[i, j]
+        rel.append(rel_pose_loss(p, q, weights))
+        # Triplets: anchors among matched A cells, positives their matches, negatives B cells
+        # at least negative_min away in 3D.
+        if len(ok) == 0:
+            trip.append(desc_a[i].sum() * 0.0)
+            continue
+        pick = torch.randperm(len(ok), generator=generator)[: cfg.triplets]
+        anchors, positives = ok[pick], j[pick]
+        dist = matches.dist_ab[i, anchors]  # (T, N_b)
+        far = torch.isfinite(dist) & (dist > cfg.negative_min)
+        has_neg = far.any(dim=1)
+        anchors, positives, dist, far = (anchors[has_neg], positives[has_neg], dist[has_neg],
+                                         far[has_neg])
+        if len(anchors) == 0:
+            trip.append(desc_a[i].sum() * 0.0)
+            continue
+        f_a = desc_a[i, anchors]
+        if cfg.hard_negatives:
+            with torch.no_grad():
+                feat = torch.cdist(f_a, desc_b[i]).masked_fill(~far, float("inf"))
+            negatives = feat.argmin(dim=1)
+        else:
+            noise = torch.rand(far.shape, generator=generator).masked_fill(~far, -1.0)
+            negatives = noise.argmax(dim=1)
+        rows = torch.arange(len(anchors))
+        trip.append(triplet_loss(f_a, desc_b[i, positives], desc_b[i, negatives],
+                                 matches.distance[i, anchors], dist[rows, negatives]))
+    logits_ab = torch.cat([flatten_cells(out_a["logits"]), flatten_cells(out_b["logits"])])
+    masks = torch.cat([va, vb])
+    return {"triplet_loss": torch.stack(trip).mean(), "rel_pose_loss": torch.stack(rel).mean(),
+            "mask_loss": mask_loss(logits_ab.reshape(-1, 2), masks.reshape(-1))}
+
+
+def transfer_losses(out_c: dict, out_d: dict, cfg: ObjectiveConfig,
+                    all_cells: bool = False) -> dict[str, torch.Tensor]:
+    """L_local_l2 at C's top-k keypoints (every cell with all_cells) and L_consistency;
+    C's outputs are targets, gradients reach D only."""
+    desc_c, desc_d = flatten_cells(out_c["desc"]).detach(), flatten_cells(out_d["desc"])
+    prob_c = out_c["prob"].flatten(1).detach()
+    if all_cells:
+        local = local_l2_loss(desc_d.reshape(-1, desc_d.shape[-1]),
+                              desc_c.reshape(-1, desc_c.shape[-1]))
+    else:
+        k = min(cfg.top_k, prob_c.shape[1])
+        top = prob_c.topk(k, dim=1).indices  # (B, k)
+        gather = top.unsqueeze(-1).expand(-1, -1, desc_c.shape[-1])
+        local = local_l2_loss(desc_d.gather(1, gather).reshape(-1, desc_d.shape[-1]),
+                              desc_c.gather(1, gather).reshape(-1, desc_c.shape[-1]))
+    probs_c = torch.stack([1 - prob_c, prob_c], dim=-1).reshape(-1, 2)
+    consistency = consistency_loss(flatten_cells(out_d["logits"]).reshape(-1, 2), probs_c)
+    return {"local_l2_loss": local, "consistency_loss": consistency}

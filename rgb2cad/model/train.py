@@ -1,0 +1,264 @@
+"""`rgb2cad train`: the quadruplet network on a render cache (the paper's section 3).
+
+Modes:
+- alternate (the paper's schedule): (1) L_triplet + L_rel_pose + mask on A, B; (2) branch D
+  alone with L_local_l2 + L_consistency, the depth network frozen; (3) everything jointly.
+- joint: every loss from the first step.
+- baseline-a: the depth network alone (L_triplet + L_rel_pose + mask); photos go through it.
+- zdda: only L_local_l2, on every cell; the depth network stays as initialised.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from rgb2cad.model.backbones import WeightsError
+from rgb2cad.model.checkpoint import CHECKPOINT_NAME, save_atomic, save_model
+from rgb2cad.model.data import DataError, QuadrupletDataset, rgbd_source
+from rgb2cad.model.encoding import encode_depth, encode_rgb
+from rgb2cad.model.network import NetworkConfig, QuadrupletNet
+from rgb2cad.model.objectives import ObjectiveConfig, depth_pair_losses, transfer_losses
+
+log = logging.getLogger(__name__)
+MODES = ("alternate", "joint", "baseline-a", "zdda")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    mode: str = "alternate"
+    steps: int = 300
+    # Lengths of the alternate schedule's three phases, as fractions of `steps`.
+    phases: tuple[float, float, float] = (0.4, 0.3, 0.3)
+    batch: int = 4
+    size: int = 224  # network input side, px (multiple of 16)
+    lr: float = 1e-3  # as in the paper (Adam here)
+    weights: str | None = None  # backbone weights file (vgg16: torchvision's ImageNet)
+    lambdas: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # triplet, rel, l2, cons
+    mask_weight: float = 0.25
+    rgbd: str = "synthetic"  # synthetic | folder:DIR | pix3d:DIR
+    device: str = "auto"
+    seed: int = 0
+    workers: int = 2  # data-loader processes
+    checkpoint_every: int = 50
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"--mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.size % 16 or self.size < 32:
+            raise ValueError(f"--size must be a multiple of 16 and >= 32, got {self.size}")
+        if self.steps < 1 or self.batch < 1:
+            raise ValueError("--steps and --batch must be positive")
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True, indent=1)
+
+    def phase(self, step: int) -> str:
+        """'depth', 'transfer' or 'joint': which losses train at `step` (0-based)."""
+        if self.mode == "joint":
+            return "joint"
+        if self.mode == "baseline-a":
+            return "depth"
+        if self.mode == "zdda":
+            return "zdda"
+        ends = torch.tensor(self.phases).cumsum(0) / sum(self.phases) * self.steps
+        return "depth" if step < ends[0] else ("transfer" if step < ends[1] else "joint")
+
+
+class TrainError(RuntimeError):
+    """A run that cannot start; the message names the file and the fix."""
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise TrainError("--device cuda: no CUDA device is available; use --device cpu")
+    return torch.device(name)
+
+
+def _to_device(batch: dict, device: torch.device) -> dict:
+    return {k: (v.to(device, torch.float32) if v.is_floating_point() else v.to(device))
+            for k, v in batch.items()}
+
+
+def _worker_init(_: int) -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # the loader's processes share the cores with training
+
+
+def train_step(net: QuadrupletNet, batch: dict, config: TrainConfig, phase: str,
+               generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """Losses of one step (before backward). Keys end in `_loss`; `total_loss` is L_all."""
+    l1, l2, l3, l4 = config.lambdas
+    losses: dict[str, torch.Tensor] = {}
+    if phase in ("depth", "joint"):
+        n = batch["depth_a"].shape[0]
+        enc = encode_depth(torch.cat([batch["depth_a"], batch["depth_b"]]),
+                           torch.cat([batch["K_a"], batch["K_b"]]))
+        out = net.depth_net(enc)
+        out_a = {k: v[:n] for k, v in out.items()}
+        out_b = {k: v[n:] for k, v in out.items()}
+        losses.update(depth_pair_losses(out_a, out_b, batch, config.objective, generator))
+        with torch.no_grad():
+            losses["keypoints_on_object"] = keypoints_on_object(out_a["prob"], batch["depth_a"])
+    if phase in ("transfer", "joint", "zdda"):
+        was_training = net.depth_net.training
+        net.depth_net.eval()  # C is the teacher: fixed batch statistics, no gradient
+        with torch.no_grad():
+            out_c = net.depth_net(encode_depth(batch["depth_c"], batch["K_c"]))
+        net.depth_net.train(was_training)
+        out_d = net.rgb_net(encode_rgb(batch["rgb_d"]))
+        transfer = transfer_losses(out_c, out_d, config.objective, all_cells=phase == "zdda")
+        if phase == "zdda":
+            transfer.pop("consistency_loss")
+        losses.update(transfer)
+    total = 0.0
+    weights = {"triplet_loss": l1, "rel_pose_loss": l2, "local_l2_loss": l3,
+               "consistency_loss": l4, "mask_loss": config.mask_weight}
+    for name, value in losses.items():
+        if name in weights:
+            total = total + weights[name] * value
+    losses["total_loss"] = total
+    return losses
+
+
+def keypoints_on_object(prob: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """Fraction of the m top-scoring cells that lie on the object, m being the number of object
+    cells of each view: 1 when the KPN ranks every object cell first, about the object's share
+    of the image for random scores (a sign of collapse)."""
+    mask = (depth[:, 8::16, 8::16] > 0).flatten(1)
+    order = prob.flatten(1).argsort(dim=1, descending=True)
+    ranked = mask.gather(1, order)
+    m = mask.sum(1, keepdim=True)
+    hits = (ranked & (torch.arange(mask.shape[1], device=mask.device)[None] < m)).sum(1)
+    return (hits.float() / m.clamp_min(1)).mean()
+
+
+def _read_log(path: Path, upto: int) -> list[str]:
+    """Lines of log.jsonl for steps below `upto` (a resumed run rewrites the rest)."""
+    if not path.is_file():
+        return []
+    lines = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["step"] < upto:
+                lines.append(line)
+        except (ValueError, KeyError):
+            break  # a line cut by a kill
+    return lines
+
+
+def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = False,
+          progress: bool = True, stop_after: int | None = None) -> Path:
+    """Train and write RUN/{config.json, log.jsonl, checkpoint.pt, model.pt, losses.png};
+    returns the model path. `stop_after` ends the run early at that step, as an interruption
+    would (the checkpoint is written; `resume` continues it exactly)."""
+    from tqdm import tqdm
+
+    run_dir = Path(run_dir)
+    checkpoint_path = run_dir / CHECKPOINT_NAME
+    if checkpoint_path.exists() and not resume:
+        raise TrainError(f"{run_dir}: holds a run already; pass --resume to continue it or "
+                         "choose another --out")
+    device = resolve_device(config.device)
+    torch.manual_seed(config.seed)
+    try:
+        net = QuadrupletNet(config.network, Path(config.weights) if config.weights else None,
+                            pretrained=not (resume and checkpoint_path.exists()))
+        rgbd = None if config.mode == "baseline-a" else rgbd_source(config.rgbd, cache_dir)
+        dataset = QuadrupletDataset(cache_dir, config.size, config.steps * config.batch,
+                                    config.seed, rgbd)
+    except (WeightsError, DataError, FileNotFoundError) as exc:
+        raise TrainError(str(exc)) from None
+    net.to(device).train()
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
+    start = 0
+    if resume and checkpoint_path.exists():
+        state = torch.load(checkpoint_path, map_location=device, weights_only=True)
+        if state["config"] != config.to_json():
+            log.warning("resuming with a config that differs from the checkpoint's")
+        net.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        start = int(state["step"])
+        log.info("resuming %s at step %d", run_dir, start)
+    elif resume:
+        log.warning("%s: nothing to resume; starting a new run", run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(config.to_json() + "\n")
+    log_path = run_dir / "log.jsonl"
+    kept = _read_log(log_path, start)
+    log_path.write_text("".join(line + "\n" for line in kept))
+
+    indices = list(range(start * config.batch, config.steps * config.batch))
+    loader = torch.utils.data.DataLoader(
+        torch.utils.data.Subset(dataset, indices), batch_size=config.batch, shuffle=False,
+        num_workers=config.workers, worker_init_fn=_worker_init,
+        persistent_workers=False, drop_last=False)
+    generator = torch.Generator()
+    bar = tqdm(total=config.steps, initial=start, unit="step", disable=not progress,
+               dynamic_ncols=True)
+    t0 = time.perf_counter()
+    with open(log_path, "a") as log_file:
+        for step, batch in enumerate(loader, start=start):
+            phase = config.phase(step)
+            generator.manual_seed(config.seed * 1_000_003 + step)  # resumable sampling
+            batch = _to_device(batch, device)
+            optimizer.zero_grad(set_to_none=True)
+            losses = train_step(net, batch, config, phase, generator)
+            if losses["total_loss"].requires_grad:
+                losses["total_loss"].backward()
+                optimizer.step()
+            record = {"step": step, "phase": phase, "seconds": time.perf_counter() - t0,
+                      **{k: float(v.detach()) for k, v in losses.items()}}
+            log_file.write(json.dumps(record) + "\n")
+            log_file.flush()
+            bar.update(1)
+            bar.set_postfix({k.removesuffix("_loss"): f"{float(v.detach()):.3f}" for k, v in
+                             losses.items() if k.endswith("_loss")}, refresh=False)
+            stopping = stop_after is not None and step + 1 >= stop_after
+            if (step + 1) % config.checkpoint_every == 0 or step + 1 == config.steps or stopping:
+                save_atomic({"model": net.state_dict(), "optimizer": optimizer.state_dict(),
+                             "step": step + 1, "config": config.to_json()}, checkpoint_path)
+            if stopping:
+                break
+    bar.close()
+    model_path = save_model(run_dir, net, "depth_net" if config.mode == "baseline-a"
+                            else "rgb_net", config.to_json())
+    plot_losses(log_path, run_dir / "losses.png")
+    return model_path
+
+
+def plot_losses(log_path: Path, png_path: Path) -> None:
+    """Loss curves of log.jsonl (smoothed) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    records = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line]
+    names = sorted({k for r in records for k in r if k.endswith("_loss")})
+    fig, axes = plt.subplots(len(names), 1, figsize=(7, 1.8 * len(names)), sharex=True,
+                             squeeze=False)
+    for ax, name in zip(axes[:, 0], names, strict=True):
+        steps = np.array([r["step"] for r in records if name in r])
+        values = np.array([r[name] for r in records if name in r])
+        ax.plot(steps, values, lw=0.5, alpha=0.4)
+        if len(values) >= 10:
+            w = max(1, len(values) // 20)
+            ax.plot(steps[w - 1:], np.convolve(values, np.ones(w) / w, mode="valid"), lw=1.5)
+        ax.set_ylabel(name.removesuffix("_loss"), fontsize=8)
+    axes[-1, 0].set_xlabel("step")
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=100)
+    plt.close(fig)

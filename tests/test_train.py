@@ -1,0 +1,128 @@
+"""Training with real (tiny) networks on a real (tiny) render cache."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from rgb2cad.cli import main as cli
+from rgb2cad.model.checkpoint import load_model
+from rgb2cad.model.data import QuadrupletDataset, SyntheticRGBD
+from rgb2cad.model.network import NetworkConfig
+from rgb2cad.model.train import TrainConfig, TrainError, train, train_step
+
+TINY_NET = NetworkConfig(backbone="tiny", descriptor_dim=64, kpn_channels=32)
+
+
+def tiny_config(**kw):
+    base = dict(steps=8, batch=2, size=64, workers=0, network=TINY_NET, checkpoint_every=4)
+    return TrainConfig(**{**base, **kw})
+
+
+def read_log(run):
+    return [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+
+
+def test_quadruplets_have_the_documented_shapes_and_pair_angles(train_cache):
+    ds = QuadrupletDataset(train_cache, 64, 10, rgbd=SyntheticRGBD(train_cache))
+    for i in range(5):
+        s = ds[i]
+        assert s["depth_a"].shape == s["depth_c"].shape == (64, 64)
+        assert s["rgb_d"].shape == (64, 64, 3) and s["rgb_d"].dtype == torch.uint8
+        rel = s["pose_a"][:3, :3].T @ s["pose_b"][:3, :3]
+        angle = np.arccos(np.clip((float(torch.trace(rel)) - 1) / 2, -1, 1))
+        assert np.pi / 12 - 1e-6 <= angle <= np.pi / 3 + 1e-6
+    assert torch.equal(ds[3]["depth_a"], ds[3]["depth_a"])  # item i is reproducible
+
+
+def test_alternate_step_two_trains_branch_d_only(train_cache):
+    from rgb2cad.model.network import QuadrupletNet
+
+    config = tiny_config()
+    net = QuadrupletNet(TINY_NET)
+    ds = QuadrupletDataset(train_cache, 64, 4, rgbd=SyntheticRGBD(train_cache))
+    batch = {k: torch.stack([ds[i][k] for i in range(2)]) for k in ds[0]}
+    batch = {k: v.float() if v.is_floating_point() else v for k, v in batch.items()}
+    depth_before = {k: v.clone() for k, v in net.depth_net.state_dict().items()}
+    rgb_before = {k: v.clone() for k, v in net.rgb_net.state_dict().items()}
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-2)
+    assert config.phase(4) == "transfer"
+    losses = train_step(net, batch, config, "transfer", torch.Generator().manual_seed(0))
+    assert set(losses) == {"local_l2_loss", "consistency_loss", "total_loss"}
+    losses["total_loss"].backward()
+    optimizer.step()
+    for k, v in net.depth_net.state_dict().items():
+        torch.testing.assert_close(v, depth_before[k], msg=k)  # parameters and BN statistics
+    assert any(not torch.equal(v, rgb_before[k]) for k, v in net.rgb_net.state_dict().items())
+
+
+def test_a_tiny_run_lowers_the_loss_and_keypoints_stay_on_the_object(train_cache, tmp_path):
+    run = tmp_path / "run"
+    train(train_cache, run, tiny_config(mode="baseline-a", steps=60, lr=3e-3), progress=False)
+    log = read_log(run)
+    assert len(log) == 60 and all("total_loss" in r for r in log)
+    first = np.mean([r["total_loss"] for r in log[:15]])
+    last = np.mean([r["total_loss"] for r in log[-15:]])
+    assert last < 0.8 * first
+    # No collapse: the top-scoring cells are the object's (chance is its share of the image).
+    assert np.mean([r["keypoints_on_object"] for r in log[-15:]]) > 0.8
+    for name in ("config.json", "model.pt", "checkpoint.pt", "losses.png"):
+        assert (run / name).is_file()
+    model = load_model(run)
+    assert model.rgb_branch == "depth_net"
+
+
+def test_resume_continues_at_its_step(train_cache, tmp_path):
+    run = tmp_path / "run"
+    train(train_cache, run, tiny_config(steps=8), progress=False, stop_after=4)
+    assert [r["step"] for r in read_log(run)] == [0, 1, 2, 3]
+    with pytest.raises(TrainError, match="--resume"):
+        train(train_cache, run, tiny_config(steps=8), progress=False)
+    train(train_cache, run, tiny_config(steps=8), resume=True, progress=False)
+    log = read_log(run)
+    assert [r["step"] for r in log] == list(range(8))
+    assert {r["phase"] for r in log} == {"depth", "transfer", "joint"}
+    # A resumed run equals an uninterrupted one: same data order, same state.
+    straight = tmp_path / "straight"
+    train(train_cache, straight, tiny_config(steps=8), progress=False)
+    assert [r["total_loss"] for r in read_log(straight)][4:] == pytest.approx(
+        [r["total_loss"] for r in log][4:], rel=1e-4)
+
+
+@pytest.mark.parametrize("mode", ["joint", "zdda"])
+def test_other_modes_run(train_cache, tmp_path, mode):
+    train(train_cache, tmp_path / mode, tiny_config(mode=mode, steps=3), progress=False)
+    keys = set().union(*read_log(tmp_path / mode))
+    if mode == "zdda":
+        assert "local_l2_loss" in keys and "triplet_loss" not in keys
+    else:
+        assert {"triplet_loss", "rel_pose_loss", "local_l2_loss", "consistency_loss"} <= keys
+
+
+def test_bad_inputs_are_one_line_errors(train_cache, tmp_path):
+    runner = CliRunner()
+    base = ["train", "--backbone", "tiny", "--steps", "2", "--size", "64", "--workers", "0"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = runner.invoke(cli, [*base, "--cache", str(empty), "--out", str(tmp_path / "r1")])
+    assert result.exit_code == 1 and "not a render cache" in result.output
+
+    no_rgbd = tmp_path / "no_rgbd"
+    shutil.copytree(train_cache, no_rgbd)
+    index = json.loads((no_rgbd / "index.json").read_text())
+    for entry in index["objects"].values():
+        entry.pop("rgbd_shard")
+    (no_rgbd / "index.json").write_text(json.dumps(index))
+    result = runner.invoke(cli, [*base, "--cache", str(no_rgbd), "--out", str(tmp_path / "r2")])
+    assert result.exit_code == 1 and "--rgbd-views" in result.output
+    result = runner.invoke(cli, [*base, "--cache", str(no_rgbd), "--out", str(tmp_path / "r3"),
+                                 "--mode", "baseline-a"])
+    assert result.exit_code == 0, result.output  # baseline-a needs no RGB-D pairs
+
+    result = runner.invoke(cli, [*base, "--cache", str(train_cache), "--out", str(tmp_path / "r4"),
+                                 "--backbone", "vgg16", "--weights", str(tmp_path / "nope.pth")])
+    assert result.exit_code == 1 and "weights file not found" in result.output
+    assert len(result.output.strip().splitlines()) == 1
