@@ -202,5 +202,189 @@ def train(ctx, cache_dir, run_dir, mode, steps, phases, backbone, weights, descr
     click.echo(f"trained {steps} steps ({mode}, {backbone}); model: {model}")
 
 
+@main.command()
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("rgb2cad-cache"), show_default=True, help="Render cache.")
+@click.option("--model", "run_dir", type=click.Path(path_type=Path), default=Path("runs/default"),
+              show_default=True, help="Training run folder (or its model.pt).")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=Path("repository.h5"), show_default=True, help="Repository file.")
+@click.option("--objects", multiple=True, help="Object ids to export (repeatable); default all.")
+@click.option("--views", type=click.IntRange(min=1), default=20, show_default=True,
+              help="Views per object, spread over the view sphere.")
+@click.option("--keypoints", type=click.IntRange(min=1), default=100, show_default=True,
+              help="Top-scoring keypoints per view.")
+@click.option("--force", is_flag=True, help="Rewrite the repository from scratch.")
+@click.option("--device", default="cpu", show_default=True)
+@click.pass_context
+def export(ctx, cache_dir, run_dir, out_path, objects, views, keypoints, force, device) -> None:
+    """Build the descriptor repository of a catalogue: for every object, branch A keypoints
+    of 20 rendered views, their descriptors and 3D points. Resumable per object; exit code 1
+    if any object failed."""
+    from rgb2cad.pipeline.export import ExportConfig, ExportError, export_repository
+
+    try:
+        summary = export_repository(cache_dir, run_dir, out_path, list(objects) or None,
+                                    ExportConfig(views=views, keypoints=keypoints), force,
+                                    progress=not ctx.obj["quiet"], device=device)
+    except (ExportError, FileNotFoundError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from None
+    click.echo(f"exported {len(summary['exported'])}, already there {len(summary['skipped'])}, "
+               f"failed {len(summary['failed'])} objects; repository: {out_path}")
+    if summary["failed"]:
+        ctx.exit(1)
+
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def _images(paths: tuple[Path, ...]) -> list[Path]:
+    found = []
+    for path in paths:
+        if path.is_dir():
+            found += sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        else:
+            found.append(path)
+    return found
+
+
+@main.command()
+@click.argument("images", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--repo", "repo_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=Path("repository.h5"), show_default=True, help="Descriptor repository.")
+@click.option("--model", "run_dir", type=click.Path(path_type=Path), default=Path("runs/default"),
+              show_default=True, help="Training run folder (or its model.pt).")
+@click.option("--object", "object_id", help="Match this object only; default: every object "
+              "of the repository, reporting the best and the runner-up.")
+@click.option("--K", "K_text", help="Intrinsics fx,fy,cx,cy in pixels (OpenCV convention).")
+@click.option("--camera", type=click.Path(dir_okay=False, path_type=Path),
+              help='JSON file with "cam_K" (9 numbers, row-major).')
+@click.option("--focal-mm", type=float, help="Focal length, mm (with --sensor-mm).")
+@click.option("--sensor-mm", type=float, help="Sensor width, mm (with --focal-mm).")
+@click.option("--bbox", help="The object's box x0,y0,x1,y1 in pixels; default the whole image.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write every result to this .json or .h5 file.")
+@click.option("--viz", "viz_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write each photo with the estimated outline and the matched keypoints.")
+@click.option("--size", type=click.IntRange(min=32), default=256, show_default=True,
+              help="Network input side (16 x 16 = 256 cells at 256 px).")
+@click.option("--device", default="cpu", show_default=True)
+@click.pass_context
+def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_mm, sensor_mm,
+             bbox, out_path, viz_dir, size, device) -> None:
+    """Estimate the object's pose in photos (files or folders of images).
+
+    Prints one JSON line per image: image, object_id, R (rows), t (CAD units), azimuth,
+    elevation, inplane (radians), inliers, ok (false with a reason when too few matches).
+    An unreadable image is reported by name and the batch goes on. Needs no Blender.
+    """
+    import json as json_module
+
+    import numpy as np
+
+    from rgb2cad.cache.repository import read_attrs, read_repository
+    from rgb2cad.model.checkpoint import load_model
+    from rgb2cad.pipeline.camera_input import CameraError, camera_for_image
+    from rgb2cad.pipeline.estimate import EstimateConfig, EstimateError, estimate_image, read_image
+    from rgb2cad.pipeline.export import model_sha256
+    from rgb2cad.pipeline.overlay import draw_estimate, write_png
+    from rgb2cad.pipeline.results import public, write_results
+
+    try:
+        model = load_model(run_dir, device)
+        repos = read_repository(repo_path, [object_id] if object_id else None)
+        exported_with = read_attrs(repo_path)
+        if exported_with.get("model_sha256") != model_sha256(model):
+            raise click.ClickException(
+                f"{repo_path}: exported with another model ({exported_with.get('model_path')});"
+                f" run `rgb2cad export --model {run_dir} --out {repo_path}` first")
+        box = _floats(bbox) if bbox else None
+        if box is not None and len(box) != 4:
+            raise click.BadParameter("--bbox takes x0,y0,x1,y1")
+    except (FileNotFoundError, KeyError, ValueError, OSError) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) else str(exc)
+        raise click.ClickException(message) from None
+    config = EstimateConfig(size=size)
+    records, failures = [], 0
+    for path in _images(images):
+        try:
+            rgb = read_image(path)
+            h, w = rgb.shape[:2]
+            K = camera_for_image(w, h, K_text, camera, focal_mm, sensor_mm,
+                                 warn=not records and not failures)
+            record = {"image": str(path), **estimate_image(model, rgb, K, repos, box, config)}
+        except (EstimateError, CameraError) as exc:
+            failures += 1
+            record = {"image": str(path), "ok": False, "reason": str(exc)}
+            logging.getLogger("rgb2cad").error("%s", exc)
+        else:
+            if viz_dir is not None:
+                repo = repos[record["object_id"]]
+                pose = np.eye(4)
+                pose[:3, :3], pose[:3, 3] = record["R"], record["t"]
+                write_png(viz_dir / f"{path.stem}.png",
+                          draw_estimate(rgb, repo.outline_vertices, repo.outline_faces, K, pose,
+                                        record["_inlier_pixels"]))
+        records.append(record)
+        click.echo(json_module.dumps(public(record)))
+    if out_path is not None:
+        write_results(out_path, records)
+    if failures:
+        ctx.exit(1)
+
+
+@main.command()
+@click.option("--dataset", "dataset_spec", required=True,
+              help="bop:DIR (BOP layout), pix3d:DIR (pix3d.json) or views:DIR (views.json).")
+@click.option("--repo", "repo_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=Path("repository.h5"), show_default=True)
+@click.option("--model", "run_dir", type=click.Path(path_type=Path), default=Path("runs/default"),
+              show_default=True)
+@click.option("--method", "methods", multiple=True,
+              type=click.Choice(["ours", "template", "random"]),
+              help="Methods side by side (repeatable) [default: ours, template, random].")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("evaluation"), show_default=True,
+              help="metrics.json, metrics.md, results.json and bop_<method>.csv go here.")
+@click.option("--report", "report_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Also write an HTML page with the table and every overlay.")
+@click.option("--group-by", type=click.Choice(["object", "category"]), default="object",
+              show_default=True)
+@click.option("--modality", type=click.Choice(["rgb", "depth"]), default="rgb",
+              show_default=True, help="depth: the depth branch on the data set's depth images "
+              "(the upper bound of the RGB transfer).")
+@click.option("--size", type=click.IntRange(min=32), default=256, show_default=True)
+@click.option("--device", default="cpu", show_default=True)
+@click.pass_context
+def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir, group_by,
+             modality, size, device) -> None:
+    """Evaluate on an annotated data set with the ground-truth boxes: the paper's Az., El.,
+    Pl. accuracy at pi/6, Acc_pi/6 and MedErr per object and overall, for each method."""
+    from rgb2cad.cache.repository import read_repository
+    from rgb2cad.model.checkpoint import load_model
+    from rgb2cad.pipeline.datasets import DatasetError, load_dataset
+    from rgb2cad.pipeline.estimate import EstimateConfig
+    from rgb2cad.pipeline.evaluate import markdown_table, run_evaluation, tables, write_outputs
+    from rgb2cad.pipeline.report import write_report
+
+    try:
+        instances, _ = load_dataset(dataset_spec)
+        model = load_model(run_dir, device)
+        repos = read_repository(repo_path)
+    except (DatasetError, FileNotFoundError, ValueError, OSError) as exc:
+        raise click.ClickException(str(exc)) from None
+    if not instances:
+        raise click.ClickException(f"{dataset_spec}: no annotated instances found")
+    methods = methods or ("ours", "template", "random")
+    results = run_evaluation(instances, repos, model, tuple(methods), EstimateConfig(size=size),
+                             progress=not ctx.obj["quiet"], modality=modality)
+    summary = tables(results, group_by)
+    write_outputs(out_dir, results, summary)
+    click.echo(markdown_table(summary), nl=False)
+    if report_dir is not None:
+        page = write_report(report_dir, summary, results, repos)
+        click.echo(f"report: {page}")
+
+
 if __name__ == "__main__":
     main()

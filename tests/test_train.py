@@ -126,3 +126,15 @@ def test_bad_inputs_are_one_line_errors(train_cache, tmp_path):
                                  "--backbone", "vgg16", "--weights", str(tmp_path / "nope.pth")])
     assert result.exit_code == 1 and "weights file not found" in result.output
     assert len(result.output.strip().splitlines()) == 1
+
+
+def test_keypoints_on_object_known_answers():
+    from rgb2cad.model.train import keypoints_on_object
+
+    depth = torch.zeros(2, 64, 64)
+    depth[0, :32, :32] = 1.0  # 4 object cells of 16 in the first view
+    depth[1, :16, :] = 1.0  # 4 in the second
+    prob = torch.zeros(2, 4, 4)
+    prob[0, :2, :2] = 1.0  # ranks the first view's object cells first: 1
+    prob[1, 3, :] = 1.0  # ranks background first in the second view: 0
+    assert float(keypoints_on_object(prob, depth)) == pytest.approx(0.5)

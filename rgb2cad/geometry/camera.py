@@ -74,6 +74,15 @@ def pixel_rays(K: np.ndarray, height: int, width: int) -> np.ndarray:
     return uv1 @ np.linalg.inv(K).T
 
 
+def backproject_pixels(
+    rows: np.ndarray, cols: np.ndarray, z: np.ndarray, K: np.ndarray, cam_from_obj: np.ndarray
+) -> np.ndarray:
+    """Object-frame points (M, 3) of pixels (rows, cols: (M,) integers) with z-depths (M,)."""
+    uv1 = np.stack([cols, rows, np.ones_like(rows)], axis=-1).astype(np.float64)
+    p_cam = (uv1 @ np.linalg.inv(K).T) * np.asarray(z, dtype=np.float64)[:, None]
+    return transform_points(invert_pose(cam_from_obj), p_cam)
+
+
 def backproject_depth(
     depth: np.ndarray, K: np.ndarray, cam_from_obj: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -84,8 +93,5 @@ def backproject_depth(
         pixels: (M, 2) integer (row, column) of those pixels.
     """
     rows, cols = np.nonzero(depth > 0)
-    z = depth[rows, cols].astype(np.float64)
-    uv1 = np.stack([cols, rows, np.ones_like(rows)], axis=-1).astype(np.float64)
-    p_cam = (uv1 @ np.linalg.inv(K).T) * z[:, None]
-    points_obj = transform_points(invert_pose(cam_from_obj), p_cam)
-    return points_obj, np.stack([rows, cols], axis=-1)
+    points = backproject_pixels(rows, cols, depth[rows, cols], K, cam_from_obj)
+    return points, np.stack([rows, cols], axis=-1)

@@ -37,6 +37,25 @@ def random_scale_crop(rng: np.random.Generator, height: int, width: int, out_siz
     return scale_crop_matrix(x0, y0, side, out_size)
 
 
+def inplane_zoom(K: np.ndarray, angle: float, zoom: float):
+    """Turn a camera about its optical axis by `angle` and zoom it by `zoom`.
+
+    Returns (new_from_old pixel map (3, 3), new K (3, 3), cam_new_from_cam_old (4, 4)):
+    warp the image with the map, use the new K, and left-multiply cam_from_obj by the rotation.
+    A rotation about the optical axis maps pixels by K Rz K^-1; zooming keeps the principal
+    point and scales the focal length.
+    """
+    c, s = np.cos(angle), np.sin(angle)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    rotate = K @ rz @ np.linalg.inv(K)
+    cx, cy = K[0, 2], K[1, 2]
+    scale = np.array([[zoom, 0.0, (1 - zoom) * cx], [0.0, zoom, (1 - zoom) * cy],
+                      [0.0, 0.0, 1.0]])
+    cam_new_from_old = np.eye(4)
+    cam_new_from_old[:3, :3] = rz
+    return scale @ rotate, scale @ K, cam_new_from_old
+
+
 def jitter_colour(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Brightness, contrast, saturation and hue jitter, blur and noise of a uint8 image."""
     img = rgb.astype(np.float32) / 255.0

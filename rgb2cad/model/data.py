@@ -18,6 +18,7 @@ import torch
 from rgb2cad.cache.render_index import read_render_index
 from rgb2cad.cache.shards import Shard
 from rgb2cad.model.augment import (
+    inplane_zoom,
     jitter_colour,
     random_scale_crop,
     scale_crop_matrix,
@@ -34,6 +35,10 @@ class DataError(ValueError):
 class PairRange:
     min_angle: float = np.pi / 12
     max_angle: float = np.pi / 3
+    # Augmentation of A and B: the grid's views all have in-plane rotation 0 and three
+    # distances; photos do not. Each view is turned about its optical axis and zoomed.
+    inplane: float = np.pi / 6
+    zoom: tuple[float, float] = (0.85, 1.2)
 
 
 def rotation_angles(rot_a: np.ndarray, rots: np.ndarray) -> np.ndarray:
@@ -180,10 +185,19 @@ class QuadrupletDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return self.length
 
-    def _view(self, shard: Shard, view: int):
+    def _view(self, shard: Shard, view: int, pose: np.ndarray, rng: np.random.Generator):
+        """One grid view at the input size, turned and zoomed when augmenting:
+        (depth (S, S), K (3, 3), cam_from_obj (4, 4))."""
         depth, K = shard.depth(view), shard.K
         new_from_old = resize_to(self.size, *depth.shape)
-        return warp(depth, new_from_old, self.size, nearest=True), new_from_old @ K
+        K = new_from_old @ K
+        if self.augment:
+            turn, K, cam_new_from_old = inplane_zoom(
+                K, rng.uniform(-self.pairs.inplane, self.pairs.inplane),
+                rng.uniform(*self.pairs.zoom))
+            new_from_old = turn @ new_from_old
+            pose = cam_new_from_old @ pose
+        return warp(depth, new_from_old, self.size, nearest=True), K, pose
 
     def __getitem__(self, index: int) -> dict:
         rng = np.random.default_rng([self.seed, index])
@@ -203,10 +217,10 @@ class QuadrupletDataset(torch.utils.data.Dataset):
                             f"{np.degrees(self.pairs.max_angle):.0f} degrees; "
                             "render a finer grid (--az-step, --el-step)")
         b = int(rng.choice(choices))
-        depth_a, K_a = self._view(shard, a)
-        depth_b, K_b = self._view(shard, b)
-        sample = {"depth_a": depth_a, "K_a": K_a, "pose_a": poses[a], "depth_b": depth_b,
-                  "K_b": K_b, "pose_b": poses[b], "size": np.float64(object_size(shard))}
+        depth_a, K_a, pose_a = self._view(shard, a, poses[a], rng)
+        depth_b, K_b, pose_b = self._view(shard, b, poses[b], rng)
+        sample = {"depth_a": depth_a, "K_a": K_a, "pose_a": pose_a, "depth_b": depth_b,
+                  "K_b": K_b, "pose_b": pose_b, "size": np.float64(object_size(shard))}
         if self.rgbd is not None:
             depth_c, K_c, rgb_d = self.rgbd.get(int(rng.integers(len(self.rgbd))), rng,
                                                 self._pool)

@@ -141,7 +141,7 @@ def keypoints_on_object(prob: torch.Tensor, depth: torch.Tensor) -> torch.Tensor
     ranked = mask.gather(1, order)
     m = mask.sum(1, keepdim=True)
     hits = (ranked & (torch.arange(mask.shape[1], device=mask.device)[None] < m)).sum(1)
-    return (hits.float() / m.clamp_min(1)).mean()
+    return (hits.float() / m.squeeze(1).clamp_min(1)).mean()
 
 
 def _read_log(path: Path, upto: int) -> list[str]:

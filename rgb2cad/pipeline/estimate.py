@@ -1,0 +1,167 @@
+"""`rgb2cad estimate`: object pose in photos from a descriptor repository (no Blender).
+
+Branch D keypoints on the photo (its box, cropped and resized with K updated), matched to the
+repository, RANSAC + PnP in the full image's camera.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from rgb2cad.cache.repository import ObjectRepository
+from rgb2cad.geometry.pnp import solve_pnp_ransac
+from rgb2cad.geometry.viewpoint import angles_from_rotation
+from rgb2cad.model.augment import scale_crop_matrix, warp
+from rgb2cad.model.checkpoint import LoadedModel
+from rgb2cad.model.encoding import encode_depth, encode_rgb
+from rgb2cad.pipeline.matching import match_descriptors
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EstimateConfig:
+    size: int = 256  # network input side: 16 x 16 = 256 cells, at least the 200 keypoints
+    margin: float = 2.0  # crop side = margin x the box's longer side
+    keypoints: int = 200  # top-scoring cells of the photo
+    min_score: float = 0.5  # ...among those the KPN calls keypoints (probability >= 0.5)
+    ratio: float = 0.95  # 3D-aware ratio test of matching
+    threshold_cells: float = 1.0  # RANSAC reprojection threshold, in cells of the crop
+    iterations: int = 2000
+    min_inliers: int = 6
+    refine: bool = True
+
+
+@dataclass
+class PhotoFeatures:
+    """Branch D keypoints of one photo, in the full image's pixel coordinates."""
+
+    pixels: np.ndarray  # (Q, 2) (u, v)
+    descriptors: np.ndarray  # (Q, D)
+    scores: np.ndarray  # (Q,)
+    global_descriptor: np.ndarray  # (C,)
+    cell_px: float  # one cell's side in full-image pixels
+    seconds: float
+
+
+class EstimateError(ValueError):
+    """Input that cannot be estimated (an unreadable image, a box outside it)."""
+
+
+def read_image(path: Path) -> np.ndarray:
+    """RGB (H, W, 3) uint8 of an image file; EstimateError naming the file if unreadable."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise EstimateError(f"{path}: unreadable image; check the file is a PNG or JPEG")
+    return bgr[..., ::-1].copy()
+
+
+def crop_matrix(width: int, height: int, bbox: tuple[float, float, float, float] | None,
+                config: EstimateConfig) -> np.ndarray:
+    """crop_from_image (3, 3): the square around the box (margin x its longer side), or the
+    whole image, onto the network input. Raises EstimateError for a box outside the image."""
+    if bbox is None:
+        cx, cy, side = (width - 1) / 2, (height - 1) / 2, float(max(width, height))
+    else:
+        x0, y0, x1, y1 = bbox
+        if not (x1 > x0 and y1 > y0):
+            raise EstimateError(f"box {bbox}: needs x0 < x1 and y0 < y1")
+        if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
+            raise EstimateError(f"box {bbox} lies outside the {width}x{height} image")
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        side = config.margin * max(x1 - x0, y1 - y0)
+    return scale_crop_matrix(cx - side / 2 + 0.5, cy - side / 2 + 0.5, side, config.size)
+
+
+@torch.no_grad()
+def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
+                   bbox: tuple | None, config: EstimateConfig) -> PhotoFeatures:
+    """Keypoints of a photo (H, W, 3) uint8 through the photo branch, or of a depth map
+    (H, W) float through the depth branch (the depth-to-depth upper bound)."""
+    start = time.perf_counter()
+    h, w = image.shape[:2]
+    crop_from_image = crop_matrix(w, h, bbox, config)
+    is_depth = image.ndim == 2
+    crop = warp(image, crop_from_image, config.size, nearest=is_depth)
+    net = model.depth_net if is_depth else model.photo_net
+    device = next(net.parameters()).device
+    if is_depth:
+        K_crop = torch.as_tensor(crop_from_image @ K, dtype=torch.float32, device=device)
+        x = encode_depth(torch.as_tensor(crop, dtype=torch.float32, device=device)[None],
+                         K_crop[None])
+    else:
+        x = encode_rgb(torch.as_tensor(crop, device=device)[None])
+    out = net(x)
+    prob = out["prob"][0].flatten()
+    top = prob.topk(min(config.keypoints, prob.numel())).indices
+    confident = top[prob[top] >= config.min_score]
+    if len(confident) >= 2 * config.min_inliers:  # else keep the top ones regardless
+        top = confident
+    k = len(top)
+    cells_w = out["prob"].shape[2]
+    stride = config.size // cells_w
+    rows, cols = (top // cells_w).cpu().numpy(), (top % cells_w).cpu().numpy()
+    uv_crop = np.stack([cols * stride + stride // 2, rows * stride + stride // 2, np.ones(k)])
+    uv = (np.linalg.inv(crop_from_image) @ uv_crop)[:2].T
+    desc = out["desc"][0].flatten(1)[:, top].T.cpu().numpy()
+    feats = out["features"][0].mean(dim=(1, 2))
+    global_desc = torch.nn.functional.normalize(feats, dim=0).cpu().numpy()
+    return PhotoFeatures(uv, desc, prob[top].cpu().numpy(), global_desc,
+                         stride / crop_from_image[0, 0], time.perf_counter() - start)
+
+
+def estimate_object(features: PhotoFeatures, repo: ObjectRepository, K: np.ndarray,
+                    config: EstimateConfig) -> dict:
+    """Match to one object's repository and solve its pose; a dict with ok, pose, inliers."""
+    t0 = time.perf_counter()
+    q, r, _ = match_descriptors(features.descriptors, repo.descriptors, repo.xyz, repo.size,
+                                config.ratio)
+    t1 = time.perf_counter()
+    result = solve_pnp_ransac(repo.xyz[r], features.pixels[q], K,
+                              config.threshold_cells * features.cell_px, config.iterations,
+                              config.min_inliers, config.refine)
+    t2 = time.perf_counter()
+    return {"object_id": repo.object_id, "ok": result.ok, "cam_from_obj": result.cam_from_obj,
+            "inliers": int(len(result.inliers)), "matches": int(len(q)),
+            "reason": result.reason, "inlier_pixels": features.pixels[q][result.inliers],
+            "seconds_matching": t1 - t0, "seconds_pnp": t2 - t1}
+
+
+def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
+                   repos: dict[str, ObjectRepository], bbox: tuple | None = None,
+                   config: EstimateConfig = EstimateConfig()) -> dict:
+    """Pose of the best-matching object (most inliers) of `repos` in one photo (H, W, 3)
+    (or depth map (H, W), see photo_features).
+
+    Returns a JSON-ready dict: object_id, R (3x3 rows), t, azimuth, elevation, inplane
+    (radians, docs/conventions.md), inliers, matches, ok (and reason), runner_up, timings.
+    """
+    features = photo_features(model, image, K, bbox, config)
+    results = [estimate_object(features, repo, K, config) for repo in repos.values()]
+    results.sort(key=lambda r: (r["ok"], r["inliers"]), reverse=True)
+    best = results[0]
+    pose = best["cam_from_obj"]
+    az, el, inplane = angles_from_rotation(pose[:3, :3], repos[best["object_id"]].up_axis)
+    record = {
+        "object_id": best["object_id"], "ok": best["ok"],
+        "R": pose[:3, :3].tolist(), "t": pose[:3, 3].tolist(),
+        "azimuth": az, "elevation": el, "inplane": inplane,
+        "inliers": best["inliers"], "matches": best["matches"],
+        "seconds": {"network": features.seconds,
+                    "matching": sum(r["seconds_matching"] for r in results),
+                    "pnp": sum(r["seconds_pnp"] for r in results)},
+    }
+    if not best["ok"]:
+        record["reason"] = best["reason"]
+    if len(results) > 1:
+        record["runner_up"] = {"object_id": results[1]["object_id"],
+                               "inliers": results[1]["inliers"]}
+    record["_inlier_pixels"] = best["inlier_pixels"]
+    return record

@@ -1,0 +1,201 @@
+"""Export, estimate and evaluate end to end with a tiny trained model on rendered objects."""
+
+import json
+import shutil
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+import trimesh
+from click.testing import CliRunner
+
+from rgb2cad.cache.repository import list_objects, read_repository
+from rgb2cad.cli import main as cli
+from rgb2cad.model.network import NetworkConfig
+from rgb2cad.model.train import TrainConfig, train
+from rgb2cad.pipeline.datasets import load_views, write_views_dataset
+from rgb2cad.pipeline.export import ExportError, export_repository
+
+TINY = NetworkConfig(backbone="tiny", descriptor_dim=64, kpn_channels=32)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(train_cache, tmp_path_factory):
+    run = tmp_path_factory.mktemp("tiny_run") / "run"
+    train(train_cache, run, TrainConfig(steps=12, batch=2, size=64, workers=0, network=TINY),
+          progress=False)
+    return run
+
+
+@pytest.fixture(scope="session")
+def repo(train_cache, tiny_run, tmp_path_factory):
+    path = tmp_path_factory.mktemp("repo") / "repo.h5"
+    summary = export_repository(train_cache, tiny_run, path, progress=False)
+    assert sorted(summary["exported"]) == ["chair", "mug"] and not summary["failed"]
+    return path
+
+
+def test_repository_layout_and_points_on_the_mesh(repo, train_cache):
+    cad_dir = json.loads((train_cache / "index.json").read_text())["cad_dir"]
+    repos = read_repository(repo)
+    for oid, r in repos.items():
+        m = len(r.descriptors)
+        assert 0 < m <= 20 * 100 and r.descriptors.shape[1] == 64
+        assert r.xyz.shape == (m, 3) and r.view.shape == (m,) and r.view.max() < 20
+        assert r.view_cam_from_obj.shape == (20, 4, 4) and r.view_global.shape[0] == 20
+        np.testing.assert_allclose(np.linalg.norm(r.descriptors, axis=1), 1.0, atol=2e-3)
+        mesh = trimesh.load(f"{cad_dir}/{oid}.ply", force="mesh", process=False)
+        _, dist, _ = trimesh.proximity.closest_point(mesh, r.xyz)
+        assert np.median(dist) < 1e-3 * np.linalg.norm(mesh.extents)
+        assert len(r.outline_faces) > 0
+    with h5py.File(repo, "r") as f:
+        assert {"model_sha256", "train_config", "export_config"} <= set(f.attrs)
+
+
+def test_export_resumes_and_refuses_another_models_repository(train_cache, tiny_run, repo,
+                                                              tmp_path):
+    copy = tmp_path / "repo.h5"
+    shutil.copy(repo, copy)
+    summary = export_repository(train_cache, tiny_run, copy, ["mug", "nope"], progress=False)
+    assert summary["skipped"] == ["mug"] and summary["exported"] == []
+    assert "unknown object id 'nope'" in summary["failed"]["nope"]
+    other = tmp_path / "other"
+    train(train_cache, other, TrainConfig(steps=1, batch=1, size=64, workers=0, network=TINY,
+                                          seed=1), progress=False)
+    with pytest.raises(ExportError, match="another model"):
+        export_repository(train_cache, other, copy, progress=False)
+
+
+def test_template_on_grid_views_gives_the_pose_exactly(train_cache, tiny_run, repo, tmp_path):
+    repos = read_repository(repo)
+    from rgb2cad.cache.render_index import read_render_index
+    from rgb2cad.cache.shards import Shard
+    from rgb2cad.pipeline.export import pick_views
+
+    views = {}
+    for entry in read_render_index(train_cache):
+        with Shard(entry.shard_path) as shard:
+            views[entry.object_id] = pick_views(shard.array("cam_from_obj"),
+                                                shard.array("distance"), 20).tolist()
+    write_views_dataset(train_cache, tmp_path / "grid", kind="depth", views=views)
+    out = tmp_path / "eval"
+    result = CliRunner().invoke(cli, ["-q", "evaluate", "--dataset", f"views:{tmp_path / 'grid'}",
+                                      "--repo", str(repo), "--model", str(tiny_run), "--method",
+                                      "template", "--modality", "depth", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["template"]["overall"]["n"] == len(load_views(tmp_path / "grid")) >= 38
+    assert metrics["template"]["overall"]["acc_pi6"] == 1.0
+    assert metrics["template"]["overall"]["med_err"] < 1e-6
+    assert len(repos) == 2
+
+
+def test_estimate_and_evaluate_on_held_out_colour_views(train_cache, tiny_run, repo, tmp_path):
+    data = write_views_dataset(train_cache, tmp_path / "views")
+    inst = load_views(data)[0]
+    (tmp_path / "cam.json").write_text(json.dumps({"cam_K": inst.K.ravel().tolist()}))
+    bbox = ",".join(str(v) for v in inst.bbox)
+    runner = CliRunner()
+    result = runner.invoke(cli, ["-q", "estimate", str(inst.image), "--repo", str(repo),
+                                 "--model", str(tiny_run), "--camera", str(tmp_path / "cam.json"),
+                                 "--bbox", bbox, "--size", "128", "--out",
+                                 str(tmp_path / "res.h5"), "--viz", str(tmp_path / "viz")])
+    assert result.exit_code == 0, result.output
+    record = json.loads(result.stdout.splitlines()[0])
+    assert {"image", "object_id", "R", "t", "azimuth", "elevation", "inplane", "inliers",
+            "ok"} <= set(record)
+    assert record["object_id"] in ("chair", "mug") and "runner_up" in record
+    assert (tmp_path / "viz" / f"{inst.image.stem}.png").is_file()
+    with h5py.File(tmp_path / "res.h5", "r") as f:
+        assert f["R"].shape == (1, 3, 3) and f["object_id"][0].decode() == record["object_id"]
+
+    out, report = tmp_path / "eval", tmp_path / "report"
+    result = runner.invoke(cli, ["-q", "evaluate", "--dataset", f"views:{data}", "--repo",
+                                 str(repo), "--model", str(tiny_run), "--out", str(out),
+                                 "--report", str(report), "--size", "128"])
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == {"ours", "template", "random"}
+    for method in metrics.values():
+        s = method["overall"]
+        assert s["n"] == len(load_views(data))
+        assert 0.0 <= s["acc_pi6"] <= 1.0 and 0.0 <= s["med_err"] <= np.pi
+    assert "| ours | overall |" in (out / "metrics.md").read_text()
+    assert (report / "index.html").is_file() and list((report / "overlays").glob("*.png"))
+
+
+def test_bad_inputs_are_one_line_and_the_batch_goes_on(train_cache, tiny_run, repo, tmp_path):
+    data = write_views_dataset(train_cache, tmp_path / "views")
+    good = load_views(data)[0].image
+    broken = tmp_path / "broken.png"
+    broken.write_bytes(b"not an image")
+    runner = CliRunner()
+    base = ["-q", "estimate", "--repo", str(repo), "--model", str(tiny_run), "--K",
+            "80,80,31.5,31.5", "--size", "128"]
+    result = runner.invoke(cli, [*base, str(broken), str(good)])
+    assert result.exit_code == 1
+    lines = [json.loads(line) for line in result.stdout.splitlines()]
+    assert not lines[0]["ok"] and "unreadable image" in lines[0]["reason"]
+    assert lines[1]["object_id"] in ("chair", "mug")
+    assert "broken.png: unreadable image" in result.stderr
+
+    result = runner.invoke(cli, [*base, str(good), "--bbox", "500,500,600,600"])
+    assert result.exit_code == 1 and "outside" in json.loads(result.stdout)["reason"]
+
+    result = runner.invoke(cli, [*base, str(good), "--object", "sofa"])
+    assert result.exit_code == 1 and "unknown object id 'sofa'" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+    other = tmp_path / "other"
+    train(train_cache, other, TrainConfig(steps=1, batch=1, size=64, workers=0, network=TINY,
+                                          seed=3), progress=False)
+    result = runner.invoke(cli, ["-q", "estimate", "--repo", str(repo), "--model", str(other),
+                                 "--K", "80,80,31.5,31.5", str(good)])
+    assert result.exit_code == 1 and "exported with another model" in result.output
+
+
+def test_evaluate_on_the_real_ycbv_photo(shared_dir, tmp_path):
+    """The shared YCB-Video frame in BOP layout: the whole chain runs; accuracy is reported,
+    not asserted (a tiny model on a coarse grid)."""
+    from rgb2cad.pipeline.datasets import load_bop
+    from rgb2cad.pipeline.render import RenderOptions, render_cache
+    from rgb2cad.pipeline.render_config import RenderConfig
+
+    bop = shared_dir / "data" / "real" / "ycbv"
+    instances, models = load_bop(bop)
+    assert len(instances) == 3 and {i.object_id for i in instances} == {
+        "obj_000002", "obj_000005", "obj_000015"}
+    for inst in instances:
+        x0, y0, x1, y1 = inst.bbox
+        assert 0 <= x0 < x1 <= 639 and 0 <= y0 < y1 <= 479
+    cache = tmp_path / "cache"
+    summary = render_cache(models, cache, RenderConfig(az_step_deg=60, el_step_deg=45, size=64,
+                                                       distance_factors=(1.3,)),
+                           RenderOptions(progress=False))
+    assert summary.ok, summary.failed
+    run = tmp_path / "run"
+    train(cache, run, TrainConfig(mode="baseline-a", steps=4, batch=2, size=64, workers=0,
+                                  network=TINY), progress=False)
+    export_repository(cache, run, tmp_path / "repo.h5", progress=False)
+    assert list_objects(tmp_path / "repo.h5") == ["obj_000002", "obj_000005", "obj_000015"]
+    out = tmp_path / "eval"
+    result = CliRunner().invoke(cli, ["-q", "evaluate", "--dataset", f"bop:{bop}", "--repo",
+                                      str(tmp_path / "repo.h5"), "--model", str(run), "--out",
+                                      str(out), "--size", "128"])
+    assert result.exit_code == 0, result.output
+    print(result.output)  # the accuracy, for the log
+    csv = (out / "bop_template.csv").read_text().splitlines()
+    assert csv[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(csv) == 4
+    assert len(csv[1].split(",")) == 7 and len(csv[1].split(",")[4].split()) == 9
+
+
+def test_bop_depth_and_masks_are_read(shared_dir):
+    from rgb2cad.pipeline.datasets import load_bop
+
+    instances, _ = load_bop(shared_dir / "data" / "real" / "ycbv")
+    depth = instances[0].read("depth")
+    assert depth.shape == (480, 640) and 100 < np.median(depth[depth > 0]) < 3000  # mm
+    rgb = instances[0].read("rgb")
+    assert rgb.shape == (480, 640, 3)
+    assert cv2 is not None
