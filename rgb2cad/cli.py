@@ -386,5 +386,44 @@ def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir
         click.echo(f"report: {page}")
 
 
+@main.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("rgb2cad-demo"), show_default=True, help="Everything goes here.")
+@click.option("--minutes", type=click.FloatRange(min=1), default=15.0, show_default=True,
+              help="Time budget of the whole demo; training gets what rendering leaves.")
+@click.option("--objects", multiple=True, help="Built-in objects to use (repeatable); default "
+              "all: chair, table, bed, desk, sofa, mug, hammer, wrench, screwdriver.")
+@click.option("--backbone", type=click.Choice(["efficientnet-lite0", "vgg16", "tiny"]),
+              default="efficientnet-lite0", show_default=True)
+@click.option("--size", type=click.IntRange(min=32), default=224, show_default=True,
+              help="Render and network input side, px.")
+@click.option("--rgbd-views", type=click.IntRange(min=1), default=40, show_default=True)
+@click.option("--test-views", type=click.IntRange(min=1), default=12, show_default=True)
+@click.option("--az-step", type=float, default=15.0, show_default=True)
+@click.option("--el-step", type=float, default=15.0, show_default=True)
+@click.pass_context
+def demo(ctx, out_dir, minutes, objects, backbone, size, rgbd_views, test_views, az_step,
+         el_step) -> None:
+    """The whole method on the built-in objects, in minutes, with pictures.
+
+    Renders, trains within the time budget, exports, and estimates poses in held-out colour
+    views with known poses; prints the paper's table beside the template and random
+    baselines and writes an HTML report with overlays and the loss plot. A rerun reuses the
+    cache and the model.
+    """
+    from rgb2cad.pipeline.builtin_objects import BUILTIN_OBJECTS
+    from rgb2cad.pipeline.demo import DemoConfig, run_demo
+    from rgb2cad.pipeline.render_config import RenderConfig
+
+    unknown = [o for o in objects if o not in BUILTIN_OBJECTS]
+    if unknown:
+        raise click.UsageError(f"unknown built-in object {unknown[0]!r}; choose from "
+                               f"{', '.join(BUILTIN_OBJECTS)}")
+    config = DemoConfig(minutes=minutes, objects=tuple(objects), backbone=backbone, size=size,
+                        render=RenderConfig(az_step_deg=az_step, el_step_deg=el_step, size=size),
+                        rgbd_views=rgbd_views, test_views=test_views)
+    run_demo(out_dir, config, progress=not ctx.obj["quiet"], echo=click.echo)
+
+
 if __name__ == "__main__":
     main()

@@ -67,7 +67,9 @@ def chair():
 
 
 def table():
-    return [*_legs(1.2, 0.7, 0.72, 0.06, inset=0.05), _box((1.2, 0.7, 0.04), (0, 0, 0.74))]
+    # A drawer under one long side and a stretcher near one end break the table's symmetry.
+    return [*_legs(1.2, 0.7, 0.72, 0.06, inset=0.05), _box((1.2, 0.7, 0.04), (0, 0, 0.74)),
+            _box((0.5, 0.3, 0.12), (0.2, -0.15, 0.66)), _box((0.04, 0.5, 0.05), (-0.5, 0, 0.2))]
 
 
 def bed():
@@ -134,6 +136,7 @@ def screwdriver():
         _cylinder(0.016, 0.1, (0, 0, 0.05), sections=6),  # hexagonal handle
         _cylinder(0.004, 0.12, (0, 0, 0.16), sections=16),
         _box((0.008, 0.0015, 0.012), (0, 0, 0.226)),
+        _box((0.006, 0.01, 0.06), (0.018, 0, 0.06)),  # a pocket clip: not symmetric about z
     ]
 
 

@@ -32,8 +32,9 @@ class EstimateConfig:
     margin: float = 2.0  # crop side = margin x the box's longer side
     keypoints: int = 200  # top-scoring cells of the photo
     min_score: float = 0.5  # ...among those the KPN calls keypoints (probability >= 0.5)
-    ratio: float = 0.95  # 3D-aware ratio test of matching
-    threshold_cells: float = 1.0  # RANSAC reprojection threshold, in cells of the crop
+    ratio: float = 1.0  # 3D-aware ratio test of matching; 1 switches it off
+    vote_views: int = 2  # match only to the keypoints of the most voted repository views
+    threshold_cells: float = 2.0  # RANSAC reprojection threshold, in cells of the crop
     iterations: int = 2000
     min_inliers: int = 6
     refine: bool = True
@@ -122,7 +123,8 @@ def estimate_object(features: PhotoFeatures, repo: ObjectRepository, K: np.ndarr
     """Match to one object's repository and solve its pose; a dict with ok, pose, inliers."""
     t0 = time.perf_counter()
     q, r, _ = match_descriptors(features.descriptors, repo.descriptors, repo.xyz, repo.size,
-                                config.ratio)
+                                config.ratio, repo_view=repo.view,
+                                vote_views=config.vote_views)
     t1 = time.perf_counter()
     result = solve_pnp_ransac(repo.xyz[r], features.pixels[q], K,
                               config.threshold_cells * features.cell_px, config.iterations,

@@ -6,29 +6,40 @@ import numpy as np
 
 
 def match_descriptors(query: np.ndarray, repo: np.ndarray, repo_xyz: np.ndarray,
-                      size: float, ratio: float = 0.95, separation: float = 0.1):
-    """Nearest repository descriptor of each query descriptor, with a 3D-aware ratio test.
+                      size: float, ratio: float = 1.0, separation: float = 0.1,
+                      repo_view: np.ndarray | None = None, vote_views: int = 0):
+    """Nearest repository descriptor of each query descriptor.
 
-    The repository holds the same surface point seen from several views; a plain ratio test
-    would reject a match because its runner-up is the same point. Here the runner-up is the
-    best match whose 3D point lies more than separation x size away from the best's.
+    - View voting (vote_views > 0, needs repo_view): every query keypoint votes for the view
+      of its nearest repository keypoint; matching is then restricted to the keypoints of the
+      vote_views most voted views. Points on the far side of the object, which the photo
+      cannot show, stop producing matches.
+    - A 3D-aware ratio test (ratio < 1): the repository holds one surface point seen from
+      several views, so the runner-up is the best match whose 3D point lies more than
+      separation x size from the best's.
 
     Args:
-        query: (Q, D) and repo: (M, D) unit descriptors; repo_xyz: (M, 3); size: object size.
+        query: (Q, D) and repo: (M, D) unit descriptors; repo_xyz: (M, 3); size: object size;
+        repo_view: (M,) view index of each repository keypoint.
     Returns:
-        (query_index (K,), repo_index (K,), distance (K,)) of the accepted matches.
+        (query_index (K,), repo_index (K,), similarity (K,)) of the accepted matches.
     """
     if len(query) == 0 or len(repo) == 0:
         empty = np.zeros(0, dtype=int)
         return empty, empty, np.zeros(0)
     sim = query @ repo.T  # (Q, M) cosine similarity
+    if vote_views > 0 and repo_view is not None:
+        votes = np.bincount(repo_view[sim.argmax(axis=1)], minlength=int(repo_view.max()) + 1)
+        keep_views = np.argsort(-votes, kind="stable")[:vote_views]
+        sim = np.where(np.isin(repo_view, keep_views)[None, :], sim, -np.inf)
     best = sim.argmax(axis=1)
     best_sim = sim[np.arange(len(query)), best]
-    far = np.linalg.norm(repo_xyz[best][:, None, :] - repo_xyz[None, :, :], axis=-1) \
-        > separation * size
-    second_sim = np.where(far, sim, -np.inf).max(axis=1)
-    d1 = np.sqrt(np.clip(2.0 - 2.0 * best_sim, 0.0, None))
-    d2 = np.sqrt(np.clip(2.0 - 2.0 * second_sim, 0.0, None))
-    keep = d1 < ratio * d2
-    q = np.flatnonzero(keep)
-    return q, best[q], d1[q]
+    q = np.arange(len(query))
+    if ratio < 1.0:
+        far = np.linalg.norm(repo_xyz[best][:, None, :] - repo_xyz[None, :, :], axis=-1) \
+            > separation * size
+        second_sim = np.where(far, sim, -np.inf).max(axis=1)
+        d1 = np.sqrt(np.clip(2.0 - 2.0 * best_sim, 0.0, None))
+        d2 = np.sqrt(np.clip(2.0 - 2.0 * second_sim, 0.0, None))
+        q = np.flatnonzero(d1 < ratio * d2)
+    return q, best[q], best_sim[q]
