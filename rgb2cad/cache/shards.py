@@ -31,6 +31,7 @@ class ShardKind:
     per_view: dict  # dataset name -> (trailing shape after (H, W), dtype)
     arrays: tuple[str, ...]  # datasets written once, at finish
     config_attr: str
+    per_view_K: bool = False  # K is (N, 3, 3), one per view, instead of (3, 3)
 
 
 DEPTH = ShardKind("depth", "rgb2cad-render-shard", {"depth": ((), np.float32)},
@@ -38,7 +39,12 @@ DEPTH = ShardKind("depth", "rgb2cad-render-shard", {"depth": ((), np.float32)},
 RGBD = ShardKind("rgbd", "rgb2cad-rgbd-shard",
                  {"rgb": ((3,), np.uint8), "depth": ((), np.float32)},
                  ("K", "cam_from_obj"), "rgbd_config")
-KINDS = {kind.name: kind for kind in (DEPTH, RGBD)}
+# Real photos with the CAD model's depth rendered at their annotated poses (Pix3D training
+# pairs): each view is a square crop of its photo, with its own intrinsics.
+PAIRS = ShardKind("pairs", "rgb2cad-pairs-shard",
+                  {"rgb": ((3,), np.uint8), "depth": ((), np.float32)},
+                  ("K", "cam_from_obj"), "pairs_config", per_view_K=True)
+KINDS = {kind.name: kind for kind in (DEPTH, RGBD, PAIRS)}
 COMMON_ATTRS = ("kind", "object_id", "mesh_path", "mesh_sha256", "format_version",
                 "blender_version", "cache_key")
 
@@ -112,7 +118,7 @@ class ShardWriter:
             raise ValueError(f"only {int(self._written.sum())} of {n} views were written")
         for name in self.kind.arrays:
             data = np.asarray(arrays[name], dtype=np.float64)
-            if name != "K" and len(data) != n:
+            if (name != "K" or self.kind.per_view_K) and len(data) != n:
                 raise ValueError(f"{name} has {len(data)} rows for {n} views")
             self._file.create_dataset(name, data=data)
         attrs = self._file.attrs
@@ -160,7 +166,8 @@ def check_shard(path: Path, kind: ShardKind = DEPTH, expected_key: str | None = 
             if expected_key is not None and f.attrs["cache_key"] != expected_key:
                 return "cache key does not match its mesh and settings"
             n = f[next(iter(kind.per_view))].shape[0]
-            shapes_ok = n > 0 and f["K"].shape == (3, 3) and f["cam_from_obj"].shape == (n, 4, 4)
+            k_shape = (n, 3, 3) if kind.per_view_K else (3, 3)
+            shapes_ok = n > 0 and f["K"].shape == k_shape and f["cam_from_obj"].shape == (n, 4, 4)
             shapes_ok &= all(f[d].shape[0] == n for d in (*kind.per_view, *kind.arrays[2:]))
             if not shapes_ok:
                 return "inconsistent shapes"
@@ -202,6 +209,7 @@ class Shard:
 
     @property
     def K(self) -> np.ndarray:
+        """(3, 3); (N, 3, 3) for pairs shards, whose views each have their own."""
         return self._file["K"][()]
 
     @property

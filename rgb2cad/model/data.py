@@ -89,18 +89,14 @@ class RGBDSource:
     real_depth = False  # True: A and B get sensor noise to look like C
 
 
-class SyntheticRGBD(RGBDSource):
-    """The render cache's colour views (`rgb2cad render --rgbd-views N`)."""
+class ShardRGBD(RGBDSource):
+    """Pairs stored in rgbd or pairs shards (one K per shard, or one per view)."""
 
-    def __init__(self, cache_dir: Path):
+    def __init__(self, paths: list[Path]):
         self.items = []
-        for entry in read_render_index(cache_dir):
-            if entry.rgbd_path is not None:
-                with Shard(entry.rgbd_path) as shard:
-                    self.items += [(entry.rgbd_path, i) for i in range(shard.num_views)]
-        if not self.items:
-            raise DataError(f"{cache_dir}: the cache has no RGB-D pairs; render them with "
-                            "`rgb2cad render --rgbd-views 50` or train with --rgbd folder:DIR")
+        for path in paths:
+            with Shard(path) as shard:
+                self.items += [(path, i) for i in range(shard.num_views)]
 
     def __len__(self) -> int:
         return len(self.items)
@@ -108,7 +104,19 @@ class SyntheticRGBD(RGBDSource):
     def get(self, index, rng, pool):
         path, view = self.items[index]
         shard = pool.get(path)
-        return shard.depth(view), shard.K, shard.rgb(view)
+        K = shard.K
+        return shard.depth(view), (K[view] if K.ndim == 3 else K), shard.rgb(view)
+
+
+class SyntheticRGBD(ShardRGBD):
+    """The render cache's colour views (`rgb2cad render --rgbd-views N`)."""
+
+    def __init__(self, cache_dir: Path):
+        super().__init__([e.rgbd_path for e in read_render_index(cache_dir)
+                          if e.rgbd_path is not None])
+        if not self.items:
+            raise DataError(f"{cache_dir}: the cache has no RGB-D pairs; render them with "
+                            "`rgb2cad render --rgbd-views 50` or train with --rgbd folder:DIR")
 
 
 class FolderRGBD(RGBDSource):

@@ -37,6 +37,18 @@ def _build_mesh(bpy, vertices: np.ndarray, faces: np.ndarray):
     return mesh
 
 
+def _set_intrinsics(cam_data, K: np.ndarray, size: int) -> None:
+    """Lens and shift of a square `size` image for OpenCV intrinsics K (square pixels).
+
+    With a horizontal sensor fit, f_px = lens / sensor_width * W; a shift of s (in units of
+    the image width) moves the principal point by -s * W in x and +s * W in y (y down), and
+    Blender's centre W / 2 is OpenCV's (W - 1) / 2.
+    """
+    cam_data.lens = float(K[0, 0]) * cam_data.sensor_width / size
+    cam_data.shift_x = ((size - 1) / 2 - float(K[0, 2])) / size
+    cam_data.shift_y = (float(K[1, 2]) - (size - 1) / 2) / size
+
+
 def _setup_scene(bpy, job: dict):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
@@ -82,7 +94,7 @@ def _setup_scene(bpy, job: dict):
     cam_data.type = "PERSP"
     cam_data.sensor_fit = "HORIZONTAL"
     cam_data.sensor_width = 36.0
-    cam_data.lens = float(K[0, 0]) * cam_data.sensor_width / size
+    _set_intrinsics(cam_data, K, size)
     cam_data.clip_start, cam_data.clip_end = (float(c) for c in job["clip"])
     camera = bpy.data.objects.new("camera", cam_data)
     scene.collection.objects.link(camera)
@@ -127,9 +139,12 @@ def _render_views(bpy, scene, camera, job: dict, exr_dir: Path, on_view) -> list
     world_from_cam_gl = opencv_from_blender_camera(np.asarray(job["world_from_cam_cv"]))
     exr_dir.mkdir(exist_ok=True)
     rendered = []
+    per_view_K = job.get("per_view_K")
     for i, pose in enumerate(world_from_cam_gl):
         if "_appearance" in job:
             _apply_view_look(job["_appearance"], job["views"][i])
+        if per_view_K is not None:
+            _set_intrinsics(camera.data, np.asarray(per_view_K[i]), int(job["size"]))
         camera.matrix_world = Matrix(pose.tolist())
         bpy.context.view_layer.update()
         rendered.append(np.array(camera.matrix_world))

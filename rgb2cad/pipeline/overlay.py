@@ -21,7 +21,10 @@ def silhouette(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, cam_from_
     with np.errstate(divide="ignore", invalid="ignore"):  # vertices behind are dropped below
         uv = project(K, cam_from_obj, vertices)
     tris = np.round(uv[faces[front]] * 4).astype(np.int32)  # 2 bits of sub-pixel precision
-    cv2.fillPoly(mask, list(tris), 1, lineType=cv2.LINE_8, shift=2)
+    # One call per triangle: fillPoly with many polygons fills by the even-odd rule, which
+    # would cut holes where triangles overlap.
+    for tri in tris:
+        cv2.fillConvexPoly(mask, tri, 1, lineType=cv2.LINE_8, shift=2)
     return mask.astype(bool)
 
 

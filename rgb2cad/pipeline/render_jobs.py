@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rgb2cad.cache.shards import DEPTH, RGBD, ShardKind, ShardMeta, ShardWriter
+from rgb2cad.cache.shards import DEPTH, PAIRS, RGBD, ShardKind, ShardMeta, ShardWriter
 from rgb2cad.geometry.camera import invert_pose, opencv_from_blender_camera
 from rgb2cad.pipeline.appearance import RGBDConfig, rgbd_plan
 from rgb2cad.pipeline.blender_worker import PROGRESS_PREFIX
@@ -52,6 +52,7 @@ class ViewPlan:
     cam_from_obj: np.ndarray  # (N, 4, 4)
     arrays: dict  # per-shard arrays written at finish besides K and cam_from_obj
     job_extra: dict  # extra fields of job.json (e.g. the looks of colour views)
+    rgb: list | None = None  # pairs: the photo crop of each view, (S, S, 3) uint8
 
 
 def depth_plan(config: RenderConfig, mesh: Mesh) -> ViewPlan:
@@ -65,6 +66,13 @@ def rgbd_view_plan(config: RGBDConfig, mesh: Mesh, mesh_sha256: str) -> ViewPlan
     poses, looks = rgbd_plan(config, mesh.bounds, mesh_sha256)
     return ViewPlan(RGBD, config.to_json(), config.size, config.K(), poses, {},
                     {"kind": "rgbd", "samples": config.samples, "views": looks})
+
+
+def pairs_plan(config_json: str, size: int, K: np.ndarray, cam_from_obj: np.ndarray,
+               rgb: list) -> ViewPlan:
+    """Depth at given cameras, each with its own K (N, 3, 3), stored with the photo crops."""
+    return ViewPlan(PAIRS, config_json, size, K, cam_from_obj, {},
+                    {"per_view_K": K.tolist()}, rgb)
 
 
 def clip_range(cam_from_obj: np.ndarray, bounds: np.ndarray) -> tuple[float, float]:
@@ -122,7 +130,7 @@ def write_job_dir(job_dir: Path, object_id: str, mesh: Mesh, plan: ViewPlan, thr
     spec = {
         "object_id": object_id,
         "size": plan.size,
-        "K": plan.K.tolist(),
+        "K": (plan.K[0] if plan.K.ndim == 3 else plan.K).tolist(),
         "world_from_cam_cv": invert_pose(plan.cam_from_obj).tolist(),
         "clip": clip_range(plan.cam_from_obj, mesh.bounds),
         "threads": threads,
@@ -160,6 +168,8 @@ def render_object(
                 if plan.kind is RGBD:
                     rgb, depth = read_exr_rgbd(exr)
                     writer.write_view(i, rgb=rgb, depth=depth)
+                elif plan.rgb is not None:
+                    writer.write_view(i, rgb=plan.rgb[i], depth=read_exr_depth(exr))
                 else:
                     writer.write_view(i, depth=read_exr_depth(exr))
                 if job.keep_exr_dir is None:
