@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import trimesh
 from click.testing import CliRunner
-
 from conftest import TINY_CONFIG
+
 from rgb2cad.cache.shards import PAIRS, Shard, check_shard
 from rgb2cad.cli import main as cli
 from rgb2cad.pipeline.appearance import RGBDConfig

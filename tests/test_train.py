@@ -143,3 +143,36 @@ def test_keypoints_on_object_known_answers():
     prob[0, :2, :2] = 1.0  # ranks the first view's object cells first: 1
     prob[1, 3, :] = 1.0  # ranks background first in the second view: 0
     assert float(keypoints_on_object(prob, depth)) == pytest.approx(0.5)
+
+
+def test_train_with_a_folder_of_real_rgbd_pairs(train_cache, tmp_path):
+    """folder:DIR pairs (here written from colour renders, in millimetres): A and B get sensor
+    noise, so the run exercises that path too."""
+    import cv2
+
+    from rgb2cad.cache.render_index import read_render_index
+    from rgb2cad.cache.shards import Shard
+    from rgb2cad.model.data import FolderRGBD
+
+    folder = tmp_path / "pairs"
+    (folder / "rgb").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    entry = read_render_index(train_cache)[0]
+    with Shard(entry.rgbd_path) as shard:
+        for v in range(3):
+            cv2.imwrite(str(folder / "rgb" / f"{v}.png"), shard.rgb(v)[..., ::-1])
+            cv2.imwrite(str(folder / "depth" / f"{v}.png"),
+                        np.round(shard.depth(v) * 1000).astype(np.uint16))
+        K = shard.K
+    (folder / "camera.json").write_text(json.dumps({"cam_K": K.ravel().tolist(),
+                                                    "depth_scale": 0.001}))
+    source = FolderRGBD(folder)
+    depth, K_read, rgb = source.get(0, None, None)
+    assert rgb.shape == (64, 64, 3) and depth.max() < 10  # metres again
+    np.testing.assert_allclose(K_read, K)
+    ds = QuadrupletDataset(train_cache, 64, 4, rgbd=source)
+    clean = QuadrupletDataset(train_cache, 64, 4, rgbd=SyntheticRGBD(train_cache))
+    assert not torch.equal(ds[0]["depth_a"], clean[0]["depth_a"])  # sensor noise on A
+    train(train_cache, tmp_path / "run", tiny_config(steps=3, rgbd=f"folder:{folder}",
+                                                     phases=(0, 1, 0)), progress=False)
+    assert len(read_log(tmp_path / "run")) == 3

@@ -1,0 +1,70 @@
+"""Estimation speed: milliseconds per 640x480 photo, split into network, matching and PnP.
+
+    python benchmarks/estimate.py [--objects 1 10 100] [--images 10] [--backbone ...]
+
+The default backbone (EfficientNet-Lite0) is loaded once; repositories of 1, 10 and 100
+objects hold 20 views x 100 keypoints of 2048-d descriptors each (their values do not change
+the cost, so they are random). Each image is matched against every object, as `estimate`
+does without --object. Target: under 100 ms per image per object on the 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from rgb2cad.cache.repository import ObjectRepository
+from rgb2cad.geometry.camera import intrinsics_from_fov
+from rgb2cad.model.checkpoint import LoadedModel
+from rgb2cad.model.network import NetworkConfig, QuadrupletNet
+from rgb2cad.pipeline.estimate import EstimateConfig, estimate_image
+
+
+def fake_repository(object_id: str, rng: np.random.Generator, dim: int) -> ObjectRepository:
+    m, views = 2000, 20
+    desc = rng.normal(size=(m, dim)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    return ObjectRepository(object_id, desc, rng.uniform(-0.5, 0.5, (m, 3)),
+                            np.repeat(np.arange(views), m // views), rng.uniform(size=m),
+                            np.tile(np.eye(4), (views, 1, 1)), np.eye(3),
+                            rng.normal(size=(views, 112)), np.zeros((0, 3)),
+                            np.zeros((0, 3), int), 1.0, "z")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--objects", type=int, nargs="+", default=[1, 10, 100])
+    parser.add_argument("--images", type=int, default=10)
+    parser.add_argument("--backbone", default="efficientnet-lite0")
+    args = parser.parse_args()
+    config = NetworkConfig(backbone=args.backbone)
+    net = QuadrupletNet(config).eval()
+    model = LoadedModel(net, "rgb_net", {}, path=None)
+    rng = np.random.default_rng(0)
+    repos_all = {f"obj{i:03d}": fake_repository(f"obj{i:03d}", rng, config.descriptor_dim)
+                 for i in range(max(args.objects))}
+    K = intrinsics_from_fov(640, 60.0)
+    K[1, 2] = 239.5
+    images = [rng.integers(0, 255, (480, 640, 3), dtype=np.uint8) for _ in range(args.images)]
+    print(f"{args.backbone}, {torch.get_num_threads()} CPU threads, 640x480 photos, box of "
+          f"200x200 px, {len(images)} images per row")
+    for n in args.objects:
+        repos = {k: repos_all[k] for k in list(repos_all)[:n]}
+        estimate_image(model, images[0], K, repos, (220, 140, 420, 340), EstimateConfig())
+        parts = {"network": 0.0, "matching": 0.0, "pnp": 0.0}
+        start = time.perf_counter()
+        for image in images:
+            rec = estimate_image(model, image, K, repos, (220, 140, 420, 340), EstimateConfig())
+            for key in parts:
+                parts[key] += rec["seconds"][key]
+        total = (time.perf_counter() - start) / len(images) * 1000
+        split = ", ".join(f"{k} {v / len(images) * 1000:.1f}" for k, v in parts.items())
+        print(f"{n:4d} objects: {total:7.1f} ms/image ({split}); {total / n:6.1f} ms per "
+              "image per object")
+
+
+if __name__ == "__main__":
+    main()
