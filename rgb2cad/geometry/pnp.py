@@ -21,8 +21,10 @@ def solve_pnp_ransac(points_obj: np.ndarray, pixels: np.ndarray, K: np.ndarray,
                      refine: bool = True, seed: int = 0) -> PnPResult:
     """cam_from_obj from object points (N, 3) seen at pixels (N, 2) (OpenCV pixel centres).
 
-    EPnP inside RANSAC (reprojection error below threshold_px), then Levenberg-Marquardt on
-    the inliers. Fewer than min_inliers inliers is not ok, with a reason.
+    OpenCV's USAC (local optimisation, MSAC scoring; a reprojection error below threshold_px)
+    then Levenberg-Marquardt on the inliers. USAC stops early on good data and gives up fast
+    on bad data: 3 ms instead of 77 ms for classic RANSAC with EPnP on 150 matches of which
+    30% are inliers (benchmarks/estimate.py). Fewer than min_inliers inliers is not ok.
     """
     n = len(points_obj)
     need = max(4, min_inliers)
@@ -31,10 +33,17 @@ def solve_pnp_ransac(points_obj: np.ndarray, pixels: np.ndarray, K: np.ndarray,
     obj = np.ascontiguousarray(points_obj, dtype=np.float64).reshape(-1, 1, 3)
     img = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
     K = np.asarray(K, dtype=np.float64)
-    cv2.setRNGSeed(seed)
-    ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-        obj, img, K, None, iterationsCount=iterations, reprojectionError=float(threshold_px),
-        confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
+    params = cv2.UsacParams()
+    params.threshold = float(threshold_px)
+    params.maxIterations = int(iterations)
+    params.confidence = 0.999
+    params.randomGeneratorState = int(seed)
+    try:
+        # This overload returns (ok, camera matrix, rvec, tvec, inliers).
+        ok, _, rvec, tvec, inliers = cv2.solvePnPRansac(obj, img, K, None, None, None, False,
+                                                     params)
+    except cv2.error as exc:  # degenerate samples only (all points collinear, say)
+        return PnPResult(False, np.eye(4), np.zeros(0, int), f"PnP failed ({exc.err})")
     if not ok or inliers is None or len(inliers) < min_inliers:
         count = 0 if inliers is None else len(inliers)
         return PnPResult(False, np.eye(4), np.zeros(0, int),

@@ -37,6 +37,7 @@ class EstimateConfig:
     threshold_cells: float = 2.0  # RANSAC reprojection threshold, in cells of the crop
     iterations: int = 2000
     min_inliers: int = 6
+    pnp_candidates: int = 5  # objects of a catalogue, best matching first, that get a PnP
     refine: bool = True
 
 
@@ -118,22 +119,31 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                          stride / crop_from_image[0, 0], time.perf_counter() - start)
 
 
-def estimate_object(features: PhotoFeatures, repo: ObjectRepository, K: np.ndarray,
-                    config: EstimateConfig) -> dict:
-    """Match to one object's repository and solve its pose; a dict with ok, pose, inliers."""
+def match_object(features: PhotoFeatures, repo: ObjectRepository,
+                 config: EstimateConfig) -> dict:
+    """Matches of a photo's keypoints to one object's repository, with a score (the sum of
+    their similarities) that ranks objects of a catalogue before any PnP."""
     t0 = time.perf_counter()
-    q, r, _ = match_descriptors(features.descriptors, repo.descriptors, repo.xyz, repo.size,
-                                config.ratio, repo_view=repo.view,
-                                vote_views=config.vote_views)
-    t1 = time.perf_counter()
+    q, r, sim = match_descriptors(features.descriptors, repo.descriptors, repo.xyz, repo.size,
+                                  config.ratio, repo_view=repo.view,
+                                  vote_views=config.vote_views)
+    return {"repo": repo, "q": q, "r": r, "score": float(sim.sum()),
+            "seconds_matching": time.perf_counter() - t0}
+
+
+def solve_object(features: PhotoFeatures, matched: dict, K: np.ndarray,
+                 config: EstimateConfig) -> dict:
+    """RANSAC + PnP on one object's matches; a dict with ok, pose, inliers."""
+    t0 = time.perf_counter()
+    repo, q, r = matched["repo"], matched["q"], matched["r"]
     result = solve_pnp_ransac(repo.xyz[r], features.pixels[q], K,
                               config.threshold_cells * features.cell_px, config.iterations,
                               config.min_inliers, config.refine)
-    t2 = time.perf_counter()
     return {"object_id": repo.object_id, "ok": result.ok, "cam_from_obj": result.cam_from_obj,
             "inliers": int(len(result.inliers)), "matches": int(len(q)),
             "reason": result.reason, "inlier_pixels": features.pixels[q][result.inliers],
-            "seconds_matching": t1 - t0, "seconds_pnp": t2 - t1}
+            "seconds_matching": matched["seconds_matching"],
+            "seconds_pnp": time.perf_counter() - t0}
 
 
 def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
@@ -146,7 +156,10 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     (radians, docs/conventions.md), inliers, matches, ok (and reason), runner_up, timings.
     """
     features = photo_features(model, image, K, bbox, config)
-    results = [estimate_object(features, repo, K, config) for repo in repos.values()]
+    matched = [match_object(features, repo, config) for repo in repos.values()]
+    matched.sort(key=lambda m: m["score"], reverse=True)
+    # PnP for the best-matching few only: a catalogue of 100 costs 100 matchings, not 100 PnPs.
+    results = [solve_object(features, m, K, config) for m in matched[:config.pnp_candidates]]
     results.sort(key=lambda r: (r["ok"], r["inliers"]), reverse=True)
     best = results[0]
     pose = best["cam_from_obj"]
@@ -157,7 +170,7 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
         "azimuth": az, "elevation": el, "inplane": inplane,
         "inliers": best["inliers"], "matches": best["matches"],
         "seconds": {"network": features.seconds,
-                    "matching": sum(r["seconds_matching"] for r in results),
+                    "matching": sum(m["seconds_matching"] for m in matched),
                     "pnp": sum(r["seconds_pnp"] for r in results)},
     }
     if not best["ok"]:
