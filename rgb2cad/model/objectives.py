@@ -26,7 +26,7 @@ class ObjectiveConfig:
     match_threshold: float = 0.1  # nearest cell in 3D within this fraction of the object size
     negative_min: float = 0.2  # negatives lie at least this far (fraction of the size)
     triplets: int = 64  # anchors per pair
-    top_k: int = 100  # C's keypoints that L_local_l2 aligns
+    top_k: int = 100  # at most this many of C's keypoints (p >= 0.5) are aligned by L_local_l2
     hard_negatives: bool = True  # the closest-in-descriptor of the far cells, else random
 
 
@@ -86,7 +86,7 @@ def depth_pair_losses(out_a: dict, out_b: dict, batch: dict, cfg: ObjectiveConfi
 
 def transfer_losses(out_c: dict, out_d: dict, cfg: ObjectiveConfig,
                     all_cells: bool = False) -> dict[str, torch.Tensor]:
-    """L_local_l2 at C's top-k keypoints (every cell with all_cells) and L_consistency;
+    """L_local_l2 at C's predicted keypoints (every cell with all_cells) and L_consistency;
     C's outputs are targets, gradients reach D only."""
     desc_c, desc_d = flatten_cells(out_c["desc"]).detach(), flatten_cells(out_d["desc"])
     prob_c = out_c["prob"].flatten(1).detach()
@@ -94,11 +94,14 @@ def transfer_losses(out_c: dict, out_d: dict, cfg: ObjectiveConfig,
         local = local_l2_loss(desc_d.reshape(-1, desc_d.shape[-1]),
                               desc_c.reshape(-1, desc_c.shape[-1]))
     else:
+        # C's predicted keypoints: its top-k cells that its KPN calls keypoints (p >= 0.5);
+        # the top-k alone where it calls none.
         k = min(cfg.top_k, prob_c.shape[1])
-        top = prob_c.topk(k, dim=1).indices  # (B, k)
-        gather = top.unsqueeze(-1).expand(-1, -1, desc_c.shape[-1])
-        local = local_l2_loss(desc_d.gather(1, gather).reshape(-1, desc_d.shape[-1]),
-                              desc_c.gather(1, gather).reshape(-1, desc_c.shape[-1]))
+        top = torch.zeros_like(prob_c, dtype=torch.bool)
+        top.scatter_(1, prob_c.topk(k, dim=1).indices, True)
+        chosen = top & (prob_c >= 0.5)
+        chosen = torch.where(chosen.any(dim=1, keepdim=True), chosen, top)
+        local = local_l2_loss(desc_d[chosen], desc_c[chosen])
     probs_c = torch.stack([1 - prob_c, prob_c], dim=-1).reshape(-1, 2)
     consistency = consistency_loss(flatten_cells(out_d["logits"]).reshape(-1, 2), probs_c)
     return {"local_l2_loss": local, "consistency_loss": consistency}
