@@ -20,7 +20,7 @@ import torch
 
 from rgb2cad.model.data import QuadrupletDataset, SyntheticRGBD
 from rgb2cad.model.network import NetworkConfig, QuadrupletNet
-from rgb2cad.model.train import TrainConfig, train_step
+from rgb2cad.model.train import TrainConfig, set_training, train_step
 from rgb2cad.pipeline.appearance import RGBDConfig
 from rgb2cad.pipeline.builtin_objects import write_builtin_objects
 from rgb2cad.pipeline.render import RenderOptions, render_cache
@@ -30,7 +30,8 @@ from rgb2cad.pipeline.render_config import RenderConfig
 def steps_per_second(cache: Path, backbone: str, size: int, batch: int, steps: int,
                      device: torch.device) -> tuple[float, float]:
     config = TrainConfig(batch=batch, size=size, network=NetworkConfig(backbone=backbone))
-    net = QuadrupletNet(config.network, pretrained=backbone != "vgg16").to(device).train()
+    net = QuadrupletNet(config.network, pretrained=backbone != "vgg16").to(device)
+    set_training(net, True)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     ds = QuadrupletDataset(cache, size, batch * (steps + 1), rgbd=SyntheticRGBD(cache))
     loader = torch.utils.data.DataLoader(ds, batch_size=batch, num_workers=2)

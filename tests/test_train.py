@@ -176,3 +176,19 @@ def test_train_with_a_folder_of_real_rgbd_pairs(train_cache, tmp_path):
     train(train_cache, tmp_path / "run", tiny_config(steps=3, rgbd=f"folder:{folder}",
                                                      phases=(0, 1, 0)), progress=False)
     assert len(read_log(tmp_path / "run")) == 3
+
+
+def test_training_mode_and_use_compute_the_same_keypoints():
+    """BatchNorm statistics stay frozen in training, so what was trained is what export and
+    estimate compute (they run in eval mode)."""
+    from rgb2cad.model.network import QuadrupletNet
+    from rgb2cad.model.train import set_training
+
+    net = QuadrupletNet(NetworkConfig(backbone="efficientnet-lite0", descriptor_dim=64))
+    x = torch.zeros(2, 3, 64, 64)
+    x[:, :, 16:48, 16:48] = torch.randn(2, 3, 32, 32)
+    set_training(net, True)
+    assert net.training and not net.depth_net.backbone._bn0.training
+    trained = net.depth_net(x)["prob"]
+    net.eval()
+    torch.testing.assert_close(net.depth_net(x)["prob"], trained)

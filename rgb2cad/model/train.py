@@ -85,6 +85,20 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def set_training(module: torch.nn.Module, training: bool) -> None:
+    """Train or eval mode, with every BatchNorm kept in eval mode (frozen statistics).
+
+    With batches of a few images, and depth backgrounds of exact zeros, batch statistics
+    differ from the running ones so much that a network trained on the former computed other
+    keypoints and descriptors in eval mode (background cells' keypoint probability 0.00 in
+    train mode, 0.79 in eval mode): frozen statistics make training and use agree.
+    """
+    module.train(training)
+    for m in module.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.eval()
+
+
 def _to_device(batch: dict, device: torch.device) -> dict:
     return {k: (v.to(device, torch.float32) if v.is_floating_point() else v.to(device))
             for k, v in batch.items()}
@@ -113,10 +127,10 @@ def train_step(net: QuadrupletNet, batch: dict, config: TrainConfig, phase: str,
             losses["keypoints_on_object"] = keypoints_on_object(out_a["prob"], batch["depth_a"])
     if phase in ("transfer", "joint", "zdda"):
         was_training = net.depth_net.training
-        net.depth_net.eval()  # C is the teacher: fixed batch statistics, no gradient
+        net.depth_net.eval()  # C is the teacher: no dropout-like randomness, no gradient
         with torch.no_grad():
             out_c = net.depth_net(encode_depth(batch["depth_c"], batch["K_c"]))
-        net.depth_net.train(was_training)
+        set_training(net.depth_net, was_training)
         out_d = net.rgb_net(encode_rgb(batch["rgb_d"]))
         transfer = transfer_losses(out_c, out_d, config.objective, all_cells=phase == "zdda")
         if phase == "zdda":
@@ -180,7 +194,8 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
                                     config.seed, rgbd)
     except (WeightsError, DataError, FileNotFoundError) as exc:
         raise TrainError(str(exc)) from None
-    net.to(device).train()
+    net.to(device)
+    set_training(net, True)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     start = 0
     if resume and checkpoint_path.exists():
