@@ -192,3 +192,10 @@ def test_training_mode_and_use_compute_the_same_keypoints():
     trained = net.depth_net(x)["prob"]
     net.eval()
     torch.testing.assert_close(net.depth_net(x)["prob"], trained)
+
+
+def test_a_time_budget_stops_the_run_with_a_model(train_cache, tmp_path):
+    run = tmp_path / "run"
+    train(train_cache, run, tiny_config(steps=50), progress=False, max_seconds=0.0)
+    assert len(read_log(run)) == 1
+    assert (run / "model.pt").is_file() and (run / "checkpoint.pt").is_file()

@@ -173,10 +173,12 @@ def _read_log(path: Path, upto: int) -> list[str]:
 
 
 def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = False,
-          progress: bool = True, stop_after: int | None = None) -> Path:
+          progress: bool = True, stop_after: int | None = None,
+          max_seconds: float | None = None) -> Path:
     """Train and write RUN/{config.json, log.jsonl, checkpoint.pt, model.pt, losses.png};
     returns the model path. `stop_after` ends the run early at that step, as an interruption
-    would (the checkpoint is written; `resume` continues it exactly)."""
+    would (the checkpoint is written; `resume` continues it exactly); `max_seconds` ends it
+    once that much time has passed (a time budget)."""
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
@@ -241,6 +243,9 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
             bar.set_postfix({k.removesuffix("_loss"): f"{float(v.detach()):.3f}" for k, v in
                              losses.items() if k.endswith("_loss")}, refresh=False)
             stopping = stop_after is not None and step + 1 >= stop_after
+            if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+                log.info("time budget reached at step %d of %d", step + 1, config.steps)
+                stopping = True
             if (step + 1) % config.checkpoint_every == 0 or step + 1 == config.steps or stopping:
                 save_atomic({"model": net.state_dict(), "optimizer": optimizer.state_dict(),
                              "step": step + 1, "config": config.to_json()}, checkpoint_path)

@@ -99,13 +99,14 @@ def run_demo(out_dir: Path, config: DemoConfig = DemoConfig(), progress: bool = 
         # Measured on the 2-core machine: a step of the depth phase costs about 0.75 of a joint
         # step (two branches learn), a step of the transfer phase about 0.35 (one learns).
         depth, transfer, joint = (p / sum(train_config.phases) for p in train_config.phases)
-        mean_step = per_step * (0.75 * depth + 0.35 * transfer + joint)
-        steps = int(min(config.max_steps, max(config.min_steps, budget / (1.1 * mean_step))))
+        mean_step = per_step * (0.8 * depth + 0.35 * transfer + joint)
+        steps = int(min(config.max_steps, max(config.min_steps, budget / (1.3 * mean_step))))
         echo(f"[2/5] training {steps} steps (about {mean_step:.2f} s/step, {budget / 60:.1f} min "
              "left for training)")
         shutil.rmtree(run, ignore_errors=True)
+        # The budget is enforced too: a slower machine stops early, in the last phase.
         train(out_dir / "cache", run, dataclasses.replace(train_config, steps=steps),
-              progress=progress)
+              progress=progress, max_seconds=max(budget, 30.0))
     echo("[3/5] exporting the descriptor repositories")
     repo_path = out_dir / "repository.h5"
     if not reuse and repo_path.exists():
