@@ -105,7 +105,12 @@ def grid_angles(step_deg: float, kind: str) -> np.ndarray:
     raise ValueError(f"kind must be 'azimuth' or 'elevation', got {kind!r}")
 
 
+def geodesic_distances(rot_a: np.ndarray, rots: np.ndarray) -> np.ndarray:
+    """Angles (N,) in radians of rot_a^T R for rotations rots (N, 3, 3): ||log(.)||_F / sqrt 2."""
+    cos = (np.einsum("ij,nij->n", np.asarray(rot_a), np.asarray(rots)) - 1.0) / 2.0
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
 def geodesic_distance(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
     """Angle in radians of rot_a^T rot_b, i.e. ||log(R1^T R2)||_F / sqrt(2)."""
-    cos = (np.trace(np.asarray(rot_a).T @ np.asarray(rot_b)) - 1.0) / 2.0
-    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return float(geodesic_distances(rot_a, np.asarray(rot_b)[None])[0])

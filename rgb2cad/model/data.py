@@ -17,6 +17,7 @@ import torch
 
 from rgb2cad.cache.render_index import read_render_index
 from rgb2cad.cache.shards import Shard
+from rgb2cad.geometry.viewpoint import geodesic_distances
 from rgb2cad.model.augment import (
     inplane_zoom,
     jitter_colour,
@@ -39,12 +40,6 @@ class PairRange:
     # distances; photos do not. Each view is turned about its optical axis and zoomed.
     inplane: float = np.pi / 6
     zoom: tuple[float, float] = (0.85, 1.2)
-
-
-def rotation_angles(rot_a: np.ndarray, rots: np.ndarray) -> np.ndarray:
-    """Geodesic angles (N,) between a rotation (3, 3) and rotations (N, 3, 3)."""
-    cos = (np.einsum("ij,nij->n", rot_a, rots) - 1.0) / 2.0
-    return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
 def object_size(shard: Shard) -> float:
@@ -189,6 +184,7 @@ class QuadrupletDataset(torch.utils.data.Dataset):
         self.size, self.length, self.seed = size, length, seed
         self.rgbd, self.pairs, self.augment = rgbd, pairs, augment
         self._pool = _ShardPool()
+        self._poses_size: dict[Path, tuple[np.ndarray, float]] = {}  # read once per shard
 
     def __len__(self) -> int:
         return self.length
@@ -211,10 +207,13 @@ class QuadrupletDataset(torch.utils.data.Dataset):
         rng = np.random.default_rng([self.seed, index])
         entry = self.entries[rng.integers(len(self.entries))]
         shard = self._pool.get(entry.shard_path)
-        poses = shard.array("cam_from_obj")
+        if entry.shard_path not in self._poses_size:
+            self._poses_size[entry.shard_path] = (shard.array("cam_from_obj"),
+                                                  object_size(shard))
+        poses, size = self._poses_size[entry.shard_path]
         for _ in range(20):
             a = int(rng.integers(len(poses)))
-            angles = rotation_angles(poses[a, :3, :3], poses[:, :3, :3])
+            angles = geodesic_distances(poses[a, :3, :3], poses[:, :3, :3])
             choices = np.flatnonzero((angles >= self.pairs.min_angle)
                                      & (angles <= self.pairs.max_angle))
             if len(choices):
@@ -228,7 +227,7 @@ class QuadrupletDataset(torch.utils.data.Dataset):
         depth_a, K_a, pose_a = self._view(shard, a, poses[a], rng)
         depth_b, K_b, pose_b = self._view(shard, b, poses[b], rng)
         sample = {"depth_a": depth_a, "K_a": K_a, "pose_a": pose_a, "depth_b": depth_b,
-                  "K_b": K_b, "pose_b": pose_b, "size": np.float64(object_size(shard))}
+                  "K_b": K_b, "pose_b": pose_b, "size": np.float64(size)}
         if self.rgbd is not None:
             depth_c, K_c, rgb_d = self.rgbd.get(int(rng.integers(len(self.rgbd))), rng,
                                                 self._pool)

@@ -119,19 +119,21 @@ def _die_with_parent() -> None:
 
 
 def _load_job(bpy, job_dir: Path):
-    """The scene of a job: camera, settings and the mesh; returns (job, scene, camera)."""
+    """The scene of a job: camera, settings, the mesh and, for colour views, the lights,
+    materials and clutter each view sets; returns (job, scene, camera, appearance or None)."""
     job = json.loads((job_dir / "job.json").read_text())
     scene, camera = _setup_scene(bpy, job)
     arrays = np.load(job_dir / "mesh.npz")
     mesh = _build_mesh(bpy, arrays["vertices"], arrays["faces"])
     cad_object = bpy.data.objects.new("cad", mesh)
     scene.collection.objects.link(cad_object)
-    if job.get("kind") == "rgbd":
-        job["_appearance"] = _setup_appearance(bpy, scene, cad_object, job)
-    return job, scene, camera
+    appearance = (_setup_appearance(bpy, scene, cad_object, job)
+                  if job.get("kind") == "rgbd" else None)
+    return job, scene, camera, appearance
 
 
-def _render_views(bpy, scene, camera, job: dict, exr_dir: Path, on_view) -> list[np.ndarray]:
+def _render_views(bpy, scene, camera, appearance: dict | None, job: dict, exr_dir: Path,
+                  on_view) -> list[np.ndarray]:
     """Render every view of the job to EXR; returns Blender's camera matrices (4, 4)."""
     from mathutils import Matrix
 
@@ -141,8 +143,8 @@ def _render_views(bpy, scene, camera, job: dict, exr_dir: Path, on_view) -> list
     rendered = []
     per_view_K = job.get("per_view_K")
     for i, pose in enumerate(world_from_cam_gl):
-        if "_appearance" in job:
-            _apply_view_look(job["_appearance"], job["views"][i])
+        if appearance is not None:
+            _apply_view_look(appearance, job["views"][i])
         if per_view_K is not None:
             _set_intrinsics(camera.data, np.asarray(per_view_K[i]), int(job["size"]))
         camera.matrix_world = Matrix(pose.tolist())
@@ -232,8 +234,8 @@ def main(job_dir: Path) -> int:
     import bpy
 
     progress = _silence_stdout()
-    job, scene, camera = _load_job(bpy, job_dir)
-    rendered = _render_views(bpy, scene, camera, job, job_dir / "exr",
+    job, scene, camera, appearance = _load_job(bpy, job_dir)
+    rendered = _render_views(bpy, scene, camera, appearance, job, job_dir / "exr",
                              lambda i: progress.write(f"{PROGRESS_PREFIX} {i}\n"))
     result = {
         "blender_version": bpy.app.version_string,
@@ -253,9 +255,9 @@ def bare_loop(job_dir: Path) -> int:
     import bpy
 
     out = _silence_stdout()
-    job, scene, camera = _load_job(bpy, job_dir)
+    job, scene, camera, appearance = _load_job(bpy, job_dir)
     start = time.perf_counter()
-    _render_views(bpy, scene, camera, job, job_dir / "exr", lambda i: None)
+    _render_views(bpy, scene, camera, appearance, job, job_dir / "exr", lambda i: None)
     out.write(f"BARE_LOOP_SECONDS {time.perf_counter() - start}\n")
     out.close()
     return 0

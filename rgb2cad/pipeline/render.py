@@ -16,6 +16,7 @@ import logging
 import os
 import shutil
 import time
+from collections import Counter
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -112,7 +113,8 @@ def render_cache(
     if not cad_files:
         raise MeshError(f"{cad_dir}: no CAD files (obj, ply, stl, off, glb, gltf) found")
     summary = RenderSummary()
-    kinds = [(DEPTH, config.to_json(), config.num_views())]
+    config_json = config.to_json()
+    kinds = [(DEPTH, config_json, config.num_views())]
     if rgbd.views > 0:
         kinds.append((RGBD, rgbd.to_json(), rgbd.views))
     entries: dict[str, dict] = {}
@@ -148,7 +150,7 @@ def render_cache(
             summary.cached.append(cad.object_id)
     pending = {oid for task in tasks.values() for oid in (c.object_id for c, _ in task.objects)}
     ready = {oid: e for oid, e in entries.items() if oid not in pending}
-    write_render_index(out_dir, config.to_json(), cad_dir, ready, summary.failed)
+    write_render_index(out_dir, config_json, cad_dir, ready, summary.failed)
 
     threads = max(1, (os.cpu_count() or 1) // options.workers)
     total_views = sum(t.num_views for t in tasks.values())
@@ -170,8 +172,8 @@ def render_cache(
                              on_view=lambda: bar.update(1), worker_argv=worker_argv,
                              exr_codec=options.exr_codec)
 
-    remaining = {oid: sum(1 for t in tasks.values() for c, _ in t.objects if c.object_id == oid)
-                 for oid in pending}
+    remaining = Counter(c.object_id for task in tasks.values() for c, _ in task.objects)
+    objects_done = 0
     with ThreadPoolExecutor(max_workers=options.workers) as pool:
         futures = {pool.submit(run, task): task for task in tasks.values()}
         for future in as_completed(futures):
@@ -193,14 +195,15 @@ def render_cache(
                 if reason is not None:
                     summary.failed[oid] = reason
                 remaining[oid] -= 1
-                if remaining[oid] == 0 and oid not in summary.failed:
-                    (summary.cached if i else summary.rendered).append(oid)
-                    ready[oid] = entries[oid]
-            bar.set_description(f"objects {sum(1 for v in remaining.values() if v == 0)}"
-                                f"/{objects_todo}")
-            write_render_index(out_dir, config.to_json(), cad_dir, ready, summary.failed)
+                if remaining[oid] == 0:
+                    objects_done += 1
+                    if oid not in summary.failed:
+                        (summary.cached if i else summary.rendered).append(oid)
+                        ready[oid] = entries[oid]
+            bar.set_description(f"objects {objects_done}/{objects_todo}")
+            write_render_index(out_dir, config_json, cad_dir, ready, summary.failed)
     bar.close()
     shutil.rmtree(out_dir / "work", ignore_errors=True)
-    write_render_index(out_dir, config.to_json(), cad_dir, ready, summary.failed)
+    write_render_index(out_dir, config_json, cad_dir, ready, summary.failed)
     summary.seconds = time.perf_counter() - start
     return summary
