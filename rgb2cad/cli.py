@@ -52,6 +52,19 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     ctx.obj = {"quiet": quiet}
 
 
+def _hypothesis_options(command):
+    """--view-hypotheses and --verify, shared by estimate and evaluate."""
+    command = click.option(
+        "--verify/--no-verify", default=True, show_default=True,
+        help="Pick the pose hypothesis that best fits the photo: the model's silhouette "
+             "against branch D's keypoint map, times the agreement of the descriptors at the "
+             "projected model keypoints; without it, the most inliers win.")(command)
+    return click.option(
+        "--view-hypotheses", type=click.IntRange(min=0), default=8, show_default=True,
+        help="Besides the PnP on the matches of the most voted views, one PnP on each of this "
+             "many most voted views alone.")(command)
+
+
 def _floats(text: str) -> tuple[float, ...]:
     try:
         values = tuple(float(v) for v in text.split(","))
@@ -159,10 +172,13 @@ def render(ctx, cad_dir, out_dir, az_step, el_step, size, fov_deg, distances, up
 @click.option("--batch", type=click.IntRange(min=1), default=4, show_default=True)
 @click.option("--size", type=click.IntRange(min=32), default=224, show_default=True,
               help="Network input side, px (multiple of 16).")
-@click.option("--lr", type=float, default=1e-3, show_default=True)
+@click.option("--lr", type=float, default=3e-4, show_default=True, help="Adam's learning rate.")
 @click.option("--rgbd", default="synthetic", show_default=True,
               help="RGB-D pairs for branches C and D: synthetic (the cache's colour views), "
                    "folder:DIR (real pairs) or pix3d:DIR.")
+@click.option("--cross-view/--no-cross-view", default=True, show_default=True,
+              help="Posed colour views (synthetic) also teach branch D to match the depth "
+                   "descriptors of a nearby grid view, as estimation does (beyond the paper).")
 @click.option("--device", default="auto", show_default=True, help="cpu, cuda or auto.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--workers", type=click.IntRange(min=0), default=2, show_default=True,
@@ -171,7 +187,7 @@ def render(ctx, cad_dir, out_dir, az_step, el_step, size, fov_deg, distances, up
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
 @click.pass_context
 def train(ctx, cache_dir, run_dir, mode, steps, phases, backbone, weights, descriptor_dim, batch,
-          size, lr, rgbd, device, seed, workers, checkpoint_every, resume) -> None:
+          size, lr, rgbd, cross_view, device, seed, workers, checkpoint_every, resume) -> None:
     """Train the quadruplet network on a render cache.
 
     Branches A and B (two depth renders of one object) learn keypoints and descriptors with
@@ -188,7 +204,8 @@ def train(ctx, cache_dir, run_dir, mode, steps, phases, backbone, weights, descr
             raise click.BadParameter("--phases takes three numbers")
         config = TrainConfig(mode=mode, steps=steps, phases=phase_lengths, batch=batch,
                              size=size, lr=lr, weights=str(weights) if weights else None,
-                             rgbd=rgbd, device=device, seed=seed, workers=workers,
+                             rgbd=rgbd, cross_view=cross_view, device=device, seed=seed,
+                             workers=workers,
                              checkpoint_every=checkpoint_every,
                              network=NetworkConfig(backbone=backbone,
                                                    descriptor_dim=descriptor_dim))
@@ -268,10 +285,11 @@ def _images(paths: tuple[Path, ...]) -> list[Path]:
               help="Write each photo with the estimated outline and the matched keypoints.")
 @click.option("--size", type=click.IntRange(min=32), default=256, show_default=True,
               help="Network input side (16 x 16 = 256 cells at 256 px).")
+@_hypothesis_options
 @click.option("--device", default="cpu", show_default=True)
 @click.pass_context
 def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_mm, sensor_mm,
-             bbox, out_path, viz_dir, size, device) -> None:
+             bbox, out_path, viz_dir, size, view_hypotheses, verify, device) -> None:
     """Estimate the object's pose in photos (files or folders of images).
 
     Prints one JSON line per image: image, object_id, R (rows), t (CAD units), azimuth,
@@ -304,7 +322,7 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
     except (FileNotFoundError, KeyError, ValueError, OSError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) else str(exc)
         raise click.ClickException(message) from None
-    config = EstimateConfig(size=size)
+    config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify)
     records, failures = [], 0
     for path in _images(images):
         try:
@@ -354,10 +372,11 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
               show_default=True, help="depth: the depth branch on the data set's depth images "
               "(the upper bound of the RGB transfer).")
 @click.option("--size", type=click.IntRange(min=32), default=256, show_default=True)
+@_hypothesis_options
 @click.option("--device", default="cpu", show_default=True)
 @click.pass_context
 def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir, group_by,
-             modality, size, device) -> None:
+             modality, size, view_hypotheses, verify, device) -> None:
     """Evaluate on an annotated data set with the ground-truth boxes: the paper's Az., El.,
     Pl. accuracy at pi/6, Acc_pi/6 and MedErr per object and overall, for each method."""
     from rgb2cad.cache.repository import read_repository
@@ -376,7 +395,8 @@ def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir
     if not instances:
         raise click.ClickException(f"{dataset_spec}: no annotated instances found")
     methods = methods or ("ours", "template", "random")
-    results = run_evaluation(instances, repos, model, tuple(methods), EstimateConfig(size=size),
+    config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify)
+    results = run_evaluation(instances, repos, model, tuple(methods), config,
                              progress=not ctx.obj["quiet"], modality=modality)
     summary = tables(results, group_by)
     write_outputs(out_dir, results, summary)

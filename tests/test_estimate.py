@@ -199,3 +199,71 @@ def test_bop_depth_and_masks_are_read(shared_dir):
     rgb = instances[0].read("rgb")
     assert rgb.shape == (480, 640, 3)
     assert cv2 is not None
+
+
+def test_verification_prefers_the_hypothesis_whose_silhouette_fits(repo):
+    """Two match hypotheses of the chair: exact matches at the true pose (20), and more (30)
+    that are exact at a pose turned by 90 degrees. The most inliers would pick the wrong pose;
+    the silhouette against a keypoint map that covers the object at the true pose picks the
+    right one."""
+    from rgb2cad.geometry.camera import project
+    from rgb2cad.geometry.silhouette import silhouette_cells
+    from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
+    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures, solve_hypotheses
+
+    chair = read_repository(repo)["chair"]
+    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
+    centre = chair.outline_vertices.mean(axis=0)
+    true_pose = look_at_pose(centre, 2.5 * chair.size, 0.3, 0.4, 0.0, chair.up_axis)
+    wrong_pose = look_at_pose(centre, 2.5 * chair.size, 0.3 + np.pi / 2, 0.4, 0.0,
+                              chair.up_axis)
+    points = chair.xyz[:30]
+    pix_true, pix_wrong = project(K, true_pose, points[:20]), project(K, wrong_pose, points)
+    prob_map = silhouette_cells(chair.outline_vertices, chair.outline_faces, K, true_pose,
+                                256, 16)
+    features = PhotoFeatures(np.r_[pix_true, pix_wrong], np.zeros((50, 4)), np.ones(50),
+                             np.zeros(4), 16.0, 0.0, prob_map, K, 256)
+    hypotheses = [(np.arange(20), np.arange(20)), (np.arange(20, 50), np.arange(30))]
+    for verify, expected in ((False, wrong_pose), (True, true_pose)):
+        out = solve_hypotheses(features, chair, hypotheses, K, EstimateConfig(verify=verify))
+        assert out["ok"]
+        assert geodesic_distance(out["cam_from_obj"][:3, :3], expected[:3, :3]) < 1e-3
+
+
+def test_descriptor_fit_is_one_where_the_photo_shows_the_models_descriptors(repo):
+    """A descriptor map holding, in each cell, the descriptor of the repository keypoint that
+    projects there at the true pose fits that pose exactly, and a pose turned away badly."""
+    import dataclasses
+
+    from rgb2cad.geometry.viewpoint import look_at_pose
+    from rgb2cad.pipeline.estimate import PhotoFeatures, descriptor_fit
+
+    chair = read_repository(repo)["chair"]
+    view = int(np.argmax(np.bincount(chair.view)))  # the view with the most keypoints
+    pose = chair.view_cam_from_obj[view]
+    # The repository view's camera, scaled to a 256 px input: 16 x 16 cells of 16 px.
+    scale = 256 / (2 * (chair.view_K[0, 2] + 0.5))
+    K = np.diag([scale, scale, 1.0]) @ chair.view_K
+    K[:2, 2] = (chair.view_K[:2, 2] + 0.5) * scale - 0.5
+    sel = np.flatnonzero(chair.view == view)
+    points = chair.xyz[sel] @ pose[:3, :3].T + pose[:3, 3]
+    uv = points @ K.T
+    cells = np.floor(uv[:, :2] / uv[:, 2:] / 16).astype(int)
+    # One keypoint per cell, so that each cell holds exactly its keypoint's descriptor.
+    _, first = np.unique(cells[:, 1] * 16 + cells[:, 0], return_index=True)
+    keep = np.ones(len(chair.view), bool)
+    keep[sel] = False
+    keep[sel[first]] = True
+    chair = dataclasses.replace(chair, descriptors=chair.descriptors[keep],
+                                xyz=chair.xyz[keep], view=chair.view[keep],
+                                score=chair.score[keep])
+    desc_map = np.zeros((16, 16, chair.descriptors.shape[1]), np.float32)
+    desc_map[cells[first, 1], cells[first, 0]] = chair.descriptors[chair.view == view]
+    features = PhotoFeatures(np.zeros((0, 2)), np.zeros((0, 4)), np.zeros(0), np.zeros(4),
+                             16.0, 0.0, None, K, 256, desc_map)
+    assert len(first) >= 3
+    assert abs(descriptor_fit(features, chair, pose) - 1.0) < 1e-3  # float16 storage
+    centre = chair.outline_vertices.mean(axis=0)
+    turned = look_at_pose(centre, float(np.linalg.norm(pose[:3, 3])), 2.0, -0.5, 0.0,
+                          chair.up_axis)
+    assert descriptor_fit(features, chair, turned) < 0.5

@@ -19,7 +19,10 @@ TINY_NET = NetworkConfig(backbone="tiny", descriptor_dim=64, kpn_channels=32)
 
 
 def tiny_config(**kw):
-    base = dict(steps=8, batch=2, size=64, workers=0, network=TINY_NET, checkpoint_every=4)
+    # The tiny backbone starts from random weights: the paper's rate suits it (the default,
+    # lower, rate protects pretrained features).
+    base = dict(steps=8, batch=2, size=64, workers=0, network=TINY_NET, checkpoint_every=4,
+                lr=1e-3)
     return TrainConfig(**{**base, **kw})
 
 
@@ -199,3 +202,63 @@ def test_a_time_budget_stops_the_run_with_a_model(train_cache, tmp_path):
     train(train_cache, run, tiny_config(steps=50), progress=False, max_seconds=0.0)
     assert len(read_log(run)) == 1
     assert (run / "model.pt").is_file() and (run / "checkpoint.pt").is_file()
+
+
+def test_cross_view_quadruplets_pair_a_colour_view_with_a_nearby_grid_view(train_cache):
+    from rgb2cad.geometry.viewpoint import geodesic_distance
+
+    ds = QuadrupletDataset(train_cache, 64, 10, rgbd=SyntheticRGBD(train_cache), augment=False,
+                           cross_view=True)
+    rgbd = SyntheticRGBD(train_cache)
+    for i in range(6):
+        s = ds[i]
+        assert bool(s["cross"])
+        pose_c = s["pose_c"].numpy()
+        # pose_c is one of the colour views' poses, and A lies within 45 degrees of it.
+        assert any(np.allclose(pose_c, rgbd.pose(j, ds._pool)) for j in range(len(rgbd)))
+        assert geodesic_distance(s["pose_a"][:3, :3].numpy(), pose_c[:3, :3]) <= np.pi / 4 + 1e-6
+
+
+def test_cross_view_loss_vanishes_when_d_describes_cells_as_a_describes_their_matches(
+        train_cache):
+    from rgb2cad.model.correspondence import cell_points, match_cells
+    from rgb2cad.model.objectives import cross_view_loss
+    from rgb2cad.model.transforms import invert_pose
+
+    ds = QuadrupletDataset(train_cache, 128, 4, rgbd=SyntheticRGBD(train_cache), augment=False,
+                           cross_view=True)
+    batch = {k: torch.stack([ds[i][k] for i in range(4)]) for k in ds[0]}
+    batch = {k: v.float() if v.is_floating_point() else v for k, v in batch.items()}
+    g = torch.Generator().manual_seed(0)
+    desc_a = torch.nn.functional.normalize(torch.randn(4, 512, 8, 8, generator=g), dim=1)
+    pc, vc = cell_points(batch["depth_c"], batch["K_c"])
+    pa, va = cell_points(batch["depth_a"], batch["K_a"])
+    m = match_cells(pc, vc, pa, va, batch["pose_a"] @ invert_pose(batch["pose_c"]),
+                    batch["size"].view(-1), ObjectiveConfig().match_threshold)
+    assert m.valid.sum() > 8
+    flat_a = desc_a.flatten(2)  # (B, D, 64)
+    matched = torch.stack([flat_a[i][:, m.index_b[i]] for i in range(4)]).view(4, 512, 8, 8)
+    cfg = ObjectiveConfig(hard_negatives=True)
+    same = cross_view_loss({"desc": matched}, {"desc": desc_a}, batch, cfg, g)
+    shuffled = matched.flatten(2)[:, :, torch.randperm(64, generator=g)].view(4, 512, 8, 8)
+    other = cross_view_loss({"desc": shuffled}, {"desc": desc_a}, batch, cfg, g)
+    assert float(same) == 0.0 and float(other) > 0.1
+
+
+def test_cross_view_transfer_step_trains_branch_d_only(train_cache):
+    from rgb2cad.model.network import QuadrupletNet
+
+    config = tiny_config()
+    net = QuadrupletNet(TINY_NET)
+    ds = QuadrupletDataset(train_cache, 64, 4, rgbd=SyntheticRGBD(train_cache), cross_view=True)
+    batch = {k: torch.stack([ds[i][k] for i in range(2)]) for k in ds[0]}
+    batch = {k: v.float() if v.is_floating_point() else v for k, v in batch.items()}
+    depth_before = {k: v.clone() for k, v in net.depth_net.state_dict().items()}
+    losses = train_step(net, batch, config, "transfer", torch.Generator().manual_seed(0))
+    assert set(losses) == {"local_l2_loss", "consistency_loss", "cross_view_loss", "total_loss"}
+    assert float(losses["cross_view_loss"]) > 0
+    losses["total_loss"].backward()
+    assert all(p.grad is None for p in net.depth_net.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.rgb_net.parameters())
+    for k, v in net.depth_net.state_dict().items():
+        torch.testing.assert_close(v, depth_before[k], msg=k)

@@ -40,6 +40,9 @@ class PairRange:
     # distances; photos do not. Each view is turned about its optical axis and zoomed.
     inplane: float = np.pi / 6
     zoom: tuple[float, float] = (0.85, 1.2)
+    # Cross-view transfer: A lies within this angle of the posed colour view C/D, about the
+    # gap between a photo and its nearest repository views.
+    cross_max_angle: float = np.pi / 4
 
 
 def object_size(shard: Shard) -> float:
@@ -85,13 +88,17 @@ class RGBDSource:
 
 
 class ShardRGBD(RGBDSource):
-    """Pairs stored in rgbd or pairs shards (one K per shard, or one per view)."""
+    """Pairs stored in rgbd or pairs shards (one K per shard, or one per view); each view
+    carries its cam_from_obj."""
 
     def __init__(self, paths: list[Path]):
         self.items = []
+        self.by_path: dict[Path, list[int]] = {}  # a shard's item indices
         for path in paths:
             with Shard(path) as shard:
+                first = len(self.items)
                 self.items += [(path, i) for i in range(shard.num_views)]
+                self.by_path[path] = list(range(first, len(self.items)))
 
     def __len__(self) -> int:
         return len(self.items)
@@ -101,6 +108,11 @@ class ShardRGBD(RGBDSource):
         shard = pool.get(path)
         K = shard.K
         return shard.depth(view), (K[view] if K.ndim == 3 else K), shard.rgb(view)
+
+    def pose(self, index, pool) -> np.ndarray:
+        """cam_from_obj (4, 4) of item `index`."""
+        path, view = self.items[index]
+        return pool.get(path).array("cam_from_obj")[view]
 
 
 class SyntheticRGBD(ShardRGBD):
@@ -172,17 +184,20 @@ class QuadrupletDataset(torch.utils.data.Dataset):
         depth_a, depth_b, depth_c: (S, S) float32 z-depth; K_a, K_b, K_c: (3, 3)
         pose_a, pose_b: (4, 4) cam_from_obj; size: () object diagonal, CAD units
         rgb_d: (S, S, 3) uint8, pixel-aligned with depth_c
+        cross: () bool, and pose_c (4, 4): with cross_view, C/D is a colour view of A's object
+            with known pose, A within cross_max_angle of it (identity and False otherwise)
     """
 
     def __init__(self, cache_dir: Path, size: int, length: int, seed: int = 0,
                  rgbd: RGBDSource | None = None, pairs: PairRange = PairRange(),
-                 augment: bool = True):
+                 augment: bool = True, cross_view: bool = False):
         self.entries = read_render_index(cache_dir)
         if not self.entries:
             raise DataError(f"{cache_dir}: the render cache has no objects; "
                             "run `rgb2cad render` first")
         self.size, self.length, self.seed = size, length, seed
         self.rgbd, self.pairs, self.augment = rgbd, pairs, augment
+        self.cross_view = cross_view and isinstance(rgbd, SyntheticRGBD)
         self._pool = _ShardPool()
         self._poses_size: dict[Path, tuple[np.ndarray, float]] = {}  # read once per shard
 
@@ -211,8 +226,17 @@ class QuadrupletDataset(torch.utils.data.Dataset):
             self._poses_size[entry.shard_path] = (shard.array("cam_from_obj"),
                                                   object_size(shard))
         poses, size = self._poses_size[entry.shard_path]
+        colour = None
+        if self.cross_view and self.rgbd.by_path.get(entry.rgbd_path):
+            colour = int(rng.choice(self.rgbd.by_path[entry.rgbd_path]))
+            pose_c = self.rgbd.pose(colour, self._pool)
+            near = np.flatnonzero(geodesic_distances(pose_c[:3, :3], poses[:, :3, :3])
+                                  <= self.pairs.cross_max_angle)
         for _ in range(20):
-            a = int(rng.integers(len(poses)))
+            if colour is not None and len(near):
+                a = int(rng.choice(near))
+            else:
+                a = int(rng.integers(len(poses)))
             angles = geodesic_distances(poses[a, :3, :3], poses[:, :3, :3])
             choices = np.flatnonzero((angles >= self.pairs.min_angle)
                                      & (angles <= self.pairs.max_angle))
@@ -229,8 +253,12 @@ class QuadrupletDataset(torch.utils.data.Dataset):
         sample = {"depth_a": depth_a, "K_a": K_a, "pose_a": pose_a, "depth_b": depth_b,
                   "K_b": K_b, "pose_b": pose_b, "size": np.float64(size)}
         if self.rgbd is not None:
-            depth_c, K_c, rgb_d = self.rgbd.get(int(rng.integers(len(self.rgbd))), rng,
-                                                self._pool)
+            cross = colour is not None and len(near) > 0
+            if colour is None:
+                colour = int(rng.integers(len(self.rgbd)))
+            depth_c, K_c, rgb_d = self.rgbd.get(colour, rng, self._pool)
+            sample["cross"] = np.bool_(cross)
+            sample["pose_c"] = pose_c if cross else np.eye(4)
             h, w = depth_c.shape
             new_from_old = (random_scale_crop(rng, h, w, self.size) if self.augment
                             else resize_to(self.size, h, w))

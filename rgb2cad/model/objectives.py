@@ -35,6 +35,37 @@ def flatten_cells(x: torch.Tensor) -> torch.Tensor:
     return x.flatten(2).transpose(1, 2)
 
 
+def _sampled_triplets(f_anchor: torch.Tensor, f_target: torch.Tensor, matches, i: int,
+                      cfg: ObjectiveConfig, generator: torch.Generator) -> torch.Tensor:
+    """L_triplet of item i: anchors among its matched cells (f_anchor (N_a, D)), positives
+    their matches and negatives target cells (f_target (N_b, D)) at least negative_min away
+    in 3D, the closest in descriptor space with hard_negatives."""
+    ok = matches.valid[i].nonzero().squeeze(1)
+    if len(ok) == 0:
+        return f_anchor.sum() * 0.0
+    j = matches.index_b[i, ok]
+    pick = torch.randperm(len(ok), generator=generator)[: cfg.triplets]
+    anchors, positives = ok[pick], j[pick]
+    dist = matches.dist_ab[i, anchors]  # (T, N_b)
+    far = torch.isfinite(dist) & (dist > cfg.negative_min)
+    has_neg = far.any(dim=1)
+    anchors, positives, dist, far = (anchors[has_neg], positives[has_neg], dist[has_neg],
+                                     far[has_neg])
+    if len(anchors) == 0:
+        return f_anchor.sum() * 0.0
+    f_a = f_anchor[anchors]
+    if cfg.hard_negatives:
+        with torch.no_grad():
+            feat = torch.cdist(f_a, f_target).masked_fill(~far, float("inf"))
+        negatives = feat.argmin(dim=1)
+    else:
+        noise = torch.rand(far.shape, generator=generator).masked_fill(~far, -1.0)
+        negatives = noise.argmax(dim=1)
+    rows = torch.arange(len(anchors))
+    return triplet_loss(f_a, f_target[positives], f_target[negatives],
+                        matches.distance[i, anchors], dist[rows, negatives])
+
+
 def depth_pair_losses(out_a: dict, out_b: dict, batch: dict, cfg: ObjectiveConfig,
                       generator: torch.Generator) -> dict[str, torch.Tensor]:
     """L_triplet, L_rel_pose and the mask loss of branches A and B (means over the batch)."""
@@ -49,39 +80,27 @@ def depth_pair_losses(out_a: dict, out_b: dict, batch: dict, cfg: ObjectiveConfi
         ok = matches.valid[i].nonzero().squeeze(1)
         j = matches.index_b[i, ok]
         weights = prob_a[i, ok] + prob_b[i, j]
-        p = matches.points_a[i, ok]
-        q = matches.points_b[i, j]
-        rel.append(rel_pose_loss(p, q, weights))
-        # Triplets: anchors among matched A cells, positives their matches, negatives B cells
-        # at least negative_min away in 3D.
-        if len(ok) == 0:
-            trip.append(desc_a[i].sum() * 0.0)
-            continue
-        pick = torch.randperm(len(ok), generator=generator)[: cfg.triplets]
-        anchors, positives = ok[pick], j[pick]
-        dist = matches.dist_ab[i, anchors]  # (T, N_b)
-        far = torch.isfinite(dist) & (dist > cfg.negative_min)
-        has_neg = far.any(dim=1)
-        anchors, positives, dist, far = (anchors[has_neg], positives[has_neg], dist[has_neg],
-                                         far[has_neg])
-        if len(anchors) == 0:
-            trip.append(desc_a[i].sum() * 0.0)
-            continue
-        f_a = desc_a[i, anchors]
-        if cfg.hard_negatives:
-            with torch.no_grad():
-                feat = torch.cdist(f_a, desc_b[i]).masked_fill(~far, float("inf"))
-            negatives = feat.argmin(dim=1)
-        else:
-            noise = torch.rand(far.shape, generator=generator).masked_fill(~far, -1.0)
-            negatives = noise.argmax(dim=1)
-        rows = torch.arange(len(anchors))
-        trip.append(triplet_loss(f_a, desc_b[i, positives], desc_b[i, negatives],
-                                 matches.distance[i, anchors], dist[rows, negatives]))
+        rel.append(rel_pose_loss(matches.points_a[i, ok], matches.points_b[i, j], weights))
+        trip.append(_sampled_triplets(desc_a[i], desc_b[i], matches, i, cfg, generator))
     logits_ab = torch.cat([flatten_cells(out_a["logits"]), flatten_cells(out_b["logits"])])
     masks = torch.cat([va, vb])
     return {"triplet_loss": torch.stack(trip).mean(), "rel_pose_loss": torch.stack(rel).mean(),
             "mask_loss": mask_loss(logits_ab.reshape(-1, 2), masks.reshape(-1))}
+
+
+def cross_view_loss(out_d: dict, out_a: dict, batch: dict, cfg: ObjectiveConfig,
+                    generator: torch.Generator) -> torch.Tensor:
+    """L_triplet between the photo branch and another viewpoint's depth: anchors are D's cells
+    (located in 3D by C's aligned depth and its pose `pose_c`), positives and negatives are
+    A's cells, A's descriptors being fixed targets. What estimation does, matching a photo
+    to depth views rendered from elsewhere, is what this trains; it needs posed colour views."""
+    pc, vc = cell_points(batch["depth_c"], batch["K_c"])
+    pa, va = cell_points(batch["depth_a"], batch["K_a"])
+    a_from_c = batch["pose_a"] @ invert_pose(batch["pose_c"])
+    matches = match_cells(pc, vc, pa, va, a_from_c, batch["size"].view(-1), cfg.match_threshold)
+    desc_d, desc_a = flatten_cells(out_d["desc"]), flatten_cells(out_a["desc"]).detach()
+    return torch.stack([_sampled_triplets(desc_d[i], desc_a[i], matches, i, cfg, generator)
+                        for i in range(pc.shape[0])]).mean()
 
 
 def transfer_losses(out_c: dict, out_d: dict, cfg: ObjectiveConfig,

@@ -24,7 +24,12 @@ from rgb2cad.model.checkpoint import CHECKPOINT_NAME, save_atomic, save_model
 from rgb2cad.model.data import DataError, QuadrupletDataset, rgbd_source
 from rgb2cad.model.encoding import encode_depth, encode_rgb
 from rgb2cad.model.network import NetworkConfig, QuadrupletNet
-from rgb2cad.model.objectives import ObjectiveConfig, depth_pair_losses, transfer_losses
+from rgb2cad.model.objectives import (
+    ObjectiveConfig,
+    cross_view_loss,
+    depth_pair_losses,
+    transfer_losses,
+)
 
 log = logging.getLogger(__name__)
 MODES = ("alternate", "joint", "baseline-a", "zdda")
@@ -38,10 +43,14 @@ class TrainConfig:
     phases: tuple[float, float, float] = (0.4, 0.3, 0.3)
     batch: int = 4
     size: int = 224  # network input side, px (multiple of 16)
-    lr: float = 1e-3  # as in the paper (Adam here)
+    lr: float = 3e-4  # Adam; the paper's 0.001 (optimiser unstated) did worse here (docs)
     weights: str | None = None  # backbone weights file (vgg16: torchvision's ImageNet)
     lambdas: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # triplet, rel, l2, cons
     mask_weight: float = 0.25
+    # Cross-view transfer (beyond the paper): posed colour views also teach D to match the
+    # depth descriptors of a nearby grid view, as estimation matches photos to other views.
+    cross_view: bool = True
+    cross_weight: float = 1.0
     rgbd: str = "synthetic"  # synthetic | folder:DIR | pix3d:DIR
     device: str = "auto"
     seed: int = 0
@@ -115,6 +124,7 @@ def train_step(net: QuadrupletNet, batch: dict, config: TrainConfig, phase: str,
     """Losses of one step (before backward). Keys end in `_loss`; `total_loss` is L_all."""
     l1, l2, l3, l4 = config.lambdas
     losses: dict[str, torch.Tensor] = {}
+    out_a = None
     if phase in ("depth", "joint"):
         n = batch["depth_a"].shape[0]
         enc = encode_depth(torch.cat([batch["depth_a"], batch["depth_b"]]),
@@ -126,19 +136,34 @@ def train_step(net: QuadrupletNet, batch: dict, config: TrainConfig, phase: str,
         with torch.no_grad():
             losses["keypoints_on_object"] = keypoints_on_object(out_a["prob"], batch["depth_a"])
     if phase in ("transfer", "joint", "zdda"):
+        cross = (config.cross_view and phase != "zdda" and "cross" in batch
+                 and bool(batch["cross"].any()))
         was_training = net.depth_net.training
         net.depth_net.eval()  # C is the teacher: no dropout-like randomness, no gradient
         with torch.no_grad():
-            out_c = net.depth_net(encode_depth(batch["depth_c"], batch["K_c"]))
+            if cross and out_a is None:  # A's descriptors are the cross-view targets
+                n = batch["depth_c"].shape[0]
+                out = net.depth_net(encode_depth(torch.cat([batch["depth_c"], batch["depth_a"]]),
+                                                 torch.cat([batch["K_c"], batch["K_a"]])))
+                out_c = {k: v[:n] for k, v in out.items()}
+                out_a = {k: v[n:] for k, v in out.items()}
+            else:
+                out_c = net.depth_net(encode_depth(batch["depth_c"], batch["K_c"]))
         set_training(net.depth_net, was_training)
         out_d = net.rgb_net(encode_rgb(batch["rgb_d"]))
         transfer = transfer_losses(out_c, out_d, config.objective, all_cells=phase == "zdda")
         if phase == "zdda":
             transfer.pop("consistency_loss")
+        if cross:
+            keep = batch["cross"].view(-1)
+            transfer["cross_view_loss"] = cross_view_loss(
+                {k: v[keep] for k, v in out_d.items()}, {k: v[keep] for k, v in out_a.items()},
+                {k: v[keep] for k, v in batch.items()}, config.objective, generator)
         losses.update(transfer)
     total = 0.0
     weights = {"triplet_loss": l1, "rel_pose_loss": l2, "local_l2_loss": l3,
-               "consistency_loss": l4, "mask_loss": config.mask_weight}
+               "consistency_loss": l4, "mask_loss": config.mask_weight,
+               "cross_view_loss": config.cross_weight}
     for name, value in losses.items():
         if name in weights:
             total = total + weights[name] * value
@@ -193,7 +218,7 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
                             pretrained=not (resume and checkpoint_path.exists()))
         rgbd = None if config.mode == "baseline-a" else rgbd_source(config.rgbd, cache_dir)
         dataset = QuadrupletDataset(cache_dir, config.size, config.steps * config.batch,
-                                    config.seed, rgbd)
+                                    config.seed, rgbd, cross_view=config.cross_view)
     except (WeightsError, DataError, FileNotFoundError) as exc:
         raise TrainError(str(exc)) from None
     net.to(device)

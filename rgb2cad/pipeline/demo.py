@@ -42,16 +42,18 @@ class DemoConfig:
 
 
 def _step_seconds(cache: Path, work: Path, train_config) -> float:
-    """Seconds per training step, measured on a few joint steps (the dearest phase)."""
+    """Seconds per training step, measured on joint steps (the dearest phase) after the first
+    few, which warm up the allocator and the data loader and run slower."""
     from rgb2cad.model.train import train
 
     probe = work / "probe"
     shutil.rmtree(probe, ignore_errors=True)
-    config = dataclasses.replace(train_config, mode="joint", steps=4, checkpoint_every=1000)
+    config = dataclasses.replace(train_config, mode="joint", steps=7, checkpoint_every=1000)
     train(cache, probe, config, progress=False)
     records = [json.loads(line) for line in (probe / "log.jsonl").read_text().splitlines()]
     shutil.rmtree(probe, ignore_errors=True)
-    return (records[-1]["seconds"] - records[0]["seconds"]) / (len(records) - 1)
+    warm = records[3:]
+    return (warm[-1]["seconds"] - warm[0]["seconds"]) / (len(warm) - 1)
 
 
 def run_demo(out_dir: Path, config: DemoConfig = DemoConfig(), progress: bool = True,
@@ -96,11 +98,13 @@ def run_demo(out_dir: Path, config: DemoConfig = DemoConfig(), progress: bool = 
     else:
         budget = config.minutes * 60 - (time.perf_counter() - start) - config.reserve_s
         per_step = _step_seconds(out_dir / "cache", out_dir, train_config)
-        # Measured on the 2-core machine: a step of the depth phase costs about 0.75 of a joint
-        # step (two branches learn), a step of the transfer phase about 0.35 (one learns).
+        # Measured on the 2-core machine: a step of the depth phase costs about 0.9 of a joint
+        # step (two branches learn), a step of the transfer phase about 0.46 (one learns).
         depth, transfer, joint = (p / sum(train_config.phases) for p in train_config.phases)
-        mean_step = per_step * (0.8 * depth + 0.35 * transfer + joint)
-        steps = int(min(config.max_steps, max(config.min_steps, budget / (1.3 * mean_step))))
+        mean_step = per_step * (0.9 * depth + 0.46 * transfer + joint)
+        # A small margin: the time limit below stops a slower run anyway, at the cost of the
+        # end of the last phase.
+        steps = int(min(config.max_steps, max(config.min_steps, budget / (1.1 * mean_step))))
         echo(f"[2/5] training {steps} steps (about {mean_step:.2f} s/step, {budget / 60:.1f} min "
              "left for training)")
         shutil.rmtree(run, ignore_errors=True)

@@ -17,11 +17,12 @@ import torch
 
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.pnp import solve_pnp_ransac
-from rgb2cad.geometry.viewpoint import angles_from_rotation
+from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
+from rgb2cad.geometry.viewpoint import angles_from_rotation, geodesic_distances
 from rgb2cad.model.augment import scale_crop_matrix, warp
 from rgb2cad.model.checkpoint import LoadedModel
 from rgb2cad.model.encoding import encode_depth, encode_rgb
-from rgb2cad.pipeline.matching import match_descriptors
+from rgb2cad.pipeline.matching import match_descriptors, voted_views
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +40,11 @@ class EstimateConfig:
     min_inliers: int = 6
     pnp_candidates: int = 5  # objects of a catalogue, best matching first, that get a PnP
     refine: bool = True
+    # Besides the PnP on the voted views' matches, one PnP on each of this many most voted
+    # views alone (for the pnp_candidates only); with verify, the hypothesis that best fits
+    # the photo (model silhouette against the keypoint map, times descriptor agreement) wins.
+    view_hypotheses: int = 8
+    verify: bool = True
 
 
 @dataclass
@@ -51,6 +57,10 @@ class PhotoFeatures:
     global_descriptor: np.ndarray  # (C,)
     cell_px: float  # one cell's side in full-image pixels
     seconds: float
+    prob_map: np.ndarray | None = None  # (h, w) keypoint probability of every cell
+    K_crop: np.ndarray | None = None  # (3, 3) the network input's intrinsics
+    input_size: int = 0  # the network input's side, px
+    desc_map: np.ndarray | None = None  # (h, w, D) descriptors of every cell
 
 
 class EstimateError(ValueError):
@@ -116,7 +126,9 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     feats = out["features"][0].mean(dim=(1, 2))
     global_desc = torch.nn.functional.normalize(feats, dim=0).cpu().numpy()
     return PhotoFeatures(uv, desc, prob[top].cpu().numpy(), global_desc,
-                         stride / crop_from_image[0, 0], time.perf_counter() - start)
+                         stride / crop_from_image[0, 0], time.perf_counter() - start,
+                         out["prob"][0].cpu().numpy(), crop_from_image @ K, config.size,
+                         out["desc"][0].permute(1, 2, 0).cpu().numpy())
 
 
 def match_object(features: PhotoFeatures, repo: ObjectRepository,
@@ -131,19 +143,98 @@ def match_object(features: PhotoFeatures, repo: ObjectRepository,
             "seconds_matching": time.perf_counter() - t0}
 
 
+def view_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
+                    config: EstimateConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(query, repository) index arrays of the matches to each of the view_hypotheses most
+    voted repository views alone."""
+    if config.view_hypotheses <= 0 or len(features.descriptors) == 0:
+        return []
+    order = voted_views(features.descriptors @ repo.descriptors.T, repo.view)
+    hypotheses = []
+    for v in order[:config.view_hypotheses]:
+        sel = np.flatnonzero(repo.view == v)
+        q, r, _ = match_descriptors(features.descriptors, repo.descriptors[sel], repo.xyz[sel],
+                                    repo.size, config.ratio)
+        hypotheses.append((q, sel[r]))
+    return hypotheses
+
+
+def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository,
+                   cam_from_obj: np.ndarray) -> float:
+    """Soft IoU of the model's silhouette at a pose with the photo's keypoint map (cells);
+    1 where there is no map or no outline mesh."""
+    if features.prob_map is None or len(repo.outline_faces) == 0:
+        return 1.0
+    cells = features.prob_map.shape[0]
+    return soft_iou(silhouette_cells(repo.outline_vertices, repo.outline_faces,
+                                     features.K_crop, cam_from_obj, features.input_size,
+                                     cells), features.prob_map)
+
+
+def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
+                   cam_from_obj: np.ndarray) -> float:
+    """How well the photo's descriptors agree with the model's at a pose: the keypoints of the
+    repository view nearest the pose, projected into the photo's cells, against the
+    descriptors there; the mean similarity (points off the grid count 0), at least 0.
+    1 where there is no map."""
+    if features.desc_map is None or len(repo.view_cam_from_obj) == 0:
+        return 1.0
+    nearest = int(np.argmin(geodesic_distances(cam_from_obj[:3, :3],
+                                               repo.view_cam_from_obj[:, :3, :3])))
+    sel = np.flatnonzero(repo.view == nearest)
+    if len(sel) == 0:
+        return 0.0
+    points = repo.xyz[sel] @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
+    h, w = features.desc_map.shape[:2]
+    stride = features.input_size / w
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = points @ features.K_crop.T
+        cells = np.floor(uv[:, :2] / uv[:, 2:] / stride)
+    ok = (points[:, 2] > 0) & np.isfinite(cells).all(axis=1)
+    ok &= (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+    cols, rows = cells[ok].astype(int).T
+    sims = np.einsum("nd,nd->n", features.desc_map[rows, cols], repo.descriptors[sel][ok])
+    return max(0.0, float(sims.sum()) / len(sel))
+
+
+def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
+                     hypotheses: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray,
+                     config: EstimateConfig) -> dict:
+    """RANSAC + PnP on each (query, repository) hypothesis; the winner (ok first, then with
+    verify the silhouette fit times the descriptor fit, else the inliers) as a dict with ok,
+    cam_from_obj, inliers, matches, fit, score, reason, inlier_pixels."""
+    best = None
+    for q, r in hypotheses:
+        result = solve_pnp_ransac(repo.xyz[r], features.pixels[q], K,
+                                  config.threshold_cells * features.cell_px, config.iterations,
+                                  config.min_inliers, config.refine)
+        fit = (silhouette_fit(features, repo, result.cam_from_obj)
+               * descriptor_fit(features, repo, result.cam_from_obj)
+               if result.ok and config.verify else 1.0)
+        score = fit if config.verify else len(result.inliers)
+        # Ties (no map, no outline mesh) go to the most inliers.
+        key = (result.ok, score, len(result.inliers))
+        if best is None or key > best[4]:
+            best = (result, q, fit, score, key)
+    result, q, fit, score, _ = best
+    return {"object_id": repo.object_id, "ok": result.ok, "cam_from_obj": result.cam_from_obj,
+            "inliers": int(len(result.inliers)), "matches": int(len(q)), "fit": float(fit),
+            "score": float(score), "reason": result.reason,
+            "inlier_pixels": features.pixels[q][result.inliers]}
+
+
 def solve_object(features: PhotoFeatures, matched: dict, K: np.ndarray,
                  config: EstimateConfig) -> dict:
-    """RANSAC + PnP on one object's matches; a dict with ok, pose, inliers."""
+    """Pose of one object: its voted views' matches and its view hypotheses solved and
+    verified (solve_hypotheses), with the stage timings."""
     t0 = time.perf_counter()
-    repo, q, r = matched["repo"], matched["q"], matched["r"]
-    result = solve_pnp_ransac(repo.xyz[r], features.pixels[q], K,
-                              config.threshold_cells * features.cell_px, config.iterations,
-                              config.min_inliers, config.refine)
-    return {"object_id": repo.object_id, "ok": result.ok, "cam_from_obj": result.cam_from_obj,
-            "inliers": int(len(result.inliers)), "matches": int(len(q)),
-            "reason": result.reason, "inlier_pixels": features.pixels[q][result.inliers],
-            "seconds_matching": matched["seconds_matching"],
-            "seconds_pnp": time.perf_counter() - t0}
+    repo = matched["repo"]
+    hypotheses = [(matched["q"], matched["r"]), *view_hypotheses(features, repo, config)]
+    t1 = time.perf_counter()
+    out = solve_hypotheses(features, repo, hypotheses, K, config)
+    out["seconds_matching"] = matched["seconds_matching"] + t1 - t0
+    out["seconds_pnp"] = time.perf_counter() - t1
+    return out
 
 
 def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
@@ -160,7 +251,7 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     matched.sort(key=lambda m: m["score"], reverse=True)
     # PnP for the best-matching few only: a catalogue of 100 costs 100 matchings, not 100 PnPs.
     results = [solve_object(features, m, K, config) for m in matched[:config.pnp_candidates]]
-    results.sort(key=lambda r: (r["ok"], r["inliers"]), reverse=True)
+    results.sort(key=lambda r: (r["ok"], r["score"]), reverse=True)
     best = results[0]
     pose = best["cam_from_obj"]
     az, el, inplane = angles_from_rotation(pose[:3, :3], repos[best["object_id"]].up_axis)

@@ -29,8 +29,7 @@ def match_descriptors(query: np.ndarray, repo: np.ndarray, repo_xyz: np.ndarray,
         return empty, empty, np.zeros(0)
     sim = query @ repo.T  # (Q, M) cosine similarity
     if vote_views > 0 and repo_view is not None:
-        votes = np.bincount(repo_view[sim.argmax(axis=1)], minlength=int(repo_view.max()) + 1)
-        keep_views = np.argsort(-votes, kind="stable")[:vote_views]
+        keep_views = voted_views(sim, repo_view)[:vote_views]
         sim = np.where(np.isin(repo_view, keep_views)[None, :], sim, -np.inf)
     best = sim.argmax(axis=1)
     best_sim = sim[np.arange(len(query)), best]
@@ -43,3 +42,11 @@ def match_descriptors(query: np.ndarray, repo: np.ndarray, repo_xyz: np.ndarray,
         d2 = np.sqrt(np.clip(2.0 - 2.0 * second_sim, 0.0, None))
         q = np.flatnonzero(d1 < ratio * d2)
     return q, best[q], best_sim[q]
+
+
+def voted_views(sim: np.ndarray, repo_view: np.ndarray) -> np.ndarray:
+    """Repository views, most voted first: each query keypoint votes for the view of its most
+    similar repository keypoint. sim: (Q, M) similarities; repo_view: (M,) view indices.
+    Returns the view indices (V,), ties in index order."""
+    votes = np.bincount(repo_view[sim.argmax(axis=1)], minlength=int(repo_view.max()) + 1)
+    return np.argsort(-votes, kind="stable")

@@ -1,0 +1,57 @@
+"""The model's silhouette at a pose, on the network's cell grid: pose hypotheses are checked
+against the photo branch's keypoint map, which the mask loss teaches to cover the object."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+_SUBPIXEL_BITS = 4  # cv2.fillPoly's fixed-point shift
+
+
+def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
+                     cam_from_obj: np.ndarray, image_size: int, cells: int,
+                     supersample: int = 8) -> np.ndarray:
+    """Fraction of each cell that the mesh covers when seen at `cam_from_obj`.
+
+    Args:
+        vertices: (P, 3) in the object's frame; faces: (F, 3) vertex indices;
+        K: (3, 3) of the square image of side image_size px (OpenCV pixel centres);
+        cells: the grid's side (image_size / stride).
+    Returns:
+        (cells, cells) floats in [0, 1]; all zeros if a vertex lies behind the camera or there
+        is no mesh. Each cell is sampled supersample x supersample times; OpenCV also fills
+        the samples that the triangles' edges cross, so silhouettes grow by up to one sample.
+    """
+    if len(faces) == 0:
+        return np.zeros((cells, cells))
+    points = vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
+    if (points[:, 2] <= 0).any():
+        return np.zeros((cells, cells))
+    side = cells * supersample
+    # Pixel u of the image is at (u + 0.5) * scale - 0.5 of the raster (both centre-based).
+    scale = side / image_size
+    uv = points @ K.T
+    uv = (uv[:, :2] / uv[:, 2:] + 0.5) * scale - 0.5
+    if not np.isfinite(uv).all() or np.abs(uv).max() > 1e6:
+        return np.zeros((cells, cells))
+    raster = np.zeros((side, side), np.uint8)
+    triangles = uv[faces]  # (F, 3, 2)
+    edge1, edge2 = triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    area = 0.5 * np.abs(edge1[:, 0] * edge2[:, 1] - edge1[:, 1] * edge2[:, 0])
+    # A triangle smaller than a sample marks the sample under its centroid: a 20k-face mesh
+    # then costs about 1 ms, not fillPoly's 25 (its cost is per polygon).
+    small = area < 1.0
+    centre = np.round(triangles[small].mean(axis=1)).astype(int)
+    inside = ((centre >= 0) & (centre < side)).all(axis=1)
+    raster[centre[inside, 1], centre[inside, 0]] = 1
+    polygons = np.round(triangles[~small] * (1 << _SUBPIXEL_BITS)).astype(np.int32)
+    if len(polygons):
+        cv2.fillPoly(raster, list(polygons), 1, lineType=cv2.LINE_8, shift=_SUBPIXEL_BITS)
+    return raster.reshape(cells, supersample, cells, supersample).mean(axis=(1, 3))
+
+
+def soft_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """sum(min(a, b)) / sum(max(a, b)) of two maps in [0, 1] of one shape; 0 for two empty maps."""
+    union = float(np.maximum(a, b).sum())
+    return float(np.minimum(a, b).sum()) / union if union > 0 else 0.0

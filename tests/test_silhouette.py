@@ -1,0 +1,69 @@
+"""The silhouette of a model at a pose, on the cell grid, against known answers."""
+
+import numpy as np
+
+from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
+
+
+def _square(half: float, z: float):
+    """A square of side 2*half facing the camera at depth z (two triangles)."""
+    v = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]], float)
+    pose = np.eye(4)
+    pose[2, 3] = z
+    return v, np.array([[0, 1, 2], [0, 2, 3]]), pose
+
+
+def test_a_square_covers_the_cells_it_projects_onto():
+    # 64 px image, 4 x 4 cells of 16 px, rastered at 32 x 32 (2 px a sample); f = 64, centre
+    # 31.5: the square of half side 0.2 at z = 1 spans pixels 31.5 +- 12.8 = [18.7, 44.3]:
+    # samples 10..21 have their centres inside, 6 of the 8 of cells 1 and 2 per axis. OpenCV
+    # also fills the samples its edges cross: one more per side at most.
+    K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
+    v, f, pose = _square(0.2, 1.0)
+    cells = silhouette_cells(v, f, K, pose, 64, 4)
+    inner = cells[1:3, 1:3]
+    assert (inner >= (6 / 8) ** 2).all() and (inner <= (7 / 8) ** 2).all()
+    cells[1:3, 1:3] = 0
+    assert cells.max() == 0
+
+
+def test_a_pose_moved_one_cell_moves_the_silhouette_one_cell():
+    K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
+    v, f, pose = _square(0.25, 1.0)
+    pose[0, 3] = 0.25  # 16 px to the right
+    cells = silhouette_cells(v, f, K, pose, 64, 4)
+    assert cells[1:3, 2:4].min() == 1.0 and cells[:, :2].max() == 0.0
+
+
+def test_behind_the_camera_or_no_mesh_is_empty():
+    K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
+    v, f, pose = _square(0.25, -1.0)
+    assert silhouette_cells(v, f, K, pose, 64, 4).sum() == 0
+    assert silhouette_cells(v, f[:0], K, np.eye(4), 64, 4).sum() == 0
+
+
+def test_soft_iou_known_answers():
+    a = np.array([[1.0, 0.0], [0.5, 0.0]])
+    b = np.array([[1.0, 1.0], [0.0, 0.0]])
+    assert soft_iou(a, a) == 1.0
+    assert soft_iou(a, b) == 1.0 / 2.5
+    assert soft_iou(np.zeros((2, 2)), np.zeros((2, 2))) == 0.0
+
+
+def test_a_finely_tessellated_square_covers_what_the_coarse_one_does():
+    # The same square as 2 x 40 x 40 triangles, each smaller than a sample: they mark the
+    # samples under their centroids, which must give (nearly) the coarse square's coverage.
+    K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
+    v, f, pose = _square(0.2, 1.0)
+    coarse = silhouette_cells(v, f, K, pose, 64, 4)
+    n = 40
+    xs = np.linspace(-0.2, 0.2, n + 1)
+    grid = np.stack(np.meshgrid(xs, xs, indexing="xy"), -1).reshape(-1, 2)
+    verts = np.c_[grid, np.zeros(len(grid))]
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    faces = np.r_[np.c_[a, b, c], np.c_[a, c, d]]
+    fine = silhouette_cells(verts, faces, K, pose, 64, 4)
+    assert np.abs(fine - coarse).max() <= 2 / 8  # at most a row of samples per cell side
+    assert fine[1:3, 1:3].min() >= 0.5 and fine[0].max() == 0 and fine[:, 3].max() == 0
