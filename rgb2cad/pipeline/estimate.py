@@ -45,6 +45,9 @@ class EstimateConfig:
     # the photo (model silhouette against the keypoint map, times descriptor agreement) wins.
     view_hypotheses: int = 8
     verify: bool = True
+    # RANSAC iterations of each view hypothesis: where a view's matches hold no consensus
+    # (another object, a wrong view) USAC runs them all, so fewer keep 9 PnPs cheap.
+    hypothesis_iterations: int = 300
 
 
 @dataclass
@@ -200,13 +203,15 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
 def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
                      hypotheses: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray,
                      config: EstimateConfig) -> dict:
-    """RANSAC + PnP on each (query, repository) hypothesis; the winner (ok first, then with
+    """RANSAC + PnP on each (query, repository) hypothesis (the first with `iterations`, the
+    others with `hypothesis_iterations`); the winner (ok first, then with
     verify the silhouette fit times the descriptor fit, else the inliers) as a dict with ok,
     cam_from_obj, inliers, matches, fit, score, reason, inlier_pixels."""
     best = None
-    for q, r in hypotheses:
+    for k, (q, r) in enumerate(hypotheses):
+        iterations = config.iterations if k == 0 else config.hypothesis_iterations
         result = solve_pnp_ransac(repo.xyz[r], features.pixels[q], K,
-                                  config.threshold_cells * features.cell_px, config.iterations,
+                                  config.threshold_cells * features.cell_px, iterations,
                                   config.min_inliers, config.refine)
         fit = (silhouette_fit(features, repo, result.cam_from_obj)
                * descriptor_fit(features, repo, result.cam_from_obj)
