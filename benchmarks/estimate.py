@@ -6,6 +6,10 @@ The default backbone (EfficientNet-Lite0) is loaded once; repositories of 1, 10 
 objects hold 20 views x 100 keypoints of 2048-d descriptors each (their values do not change
 the cost, so they are random). Each image is matched against every object, as `estimate`
 does without --object. Target: under 100 ms per image per object on the 2-core machine.
+
+Random descriptors make every PnP fail fast, so no hypothesis reaches verification; the
+last line times that step alone: the silhouette of a 20480-face mesh against the keypoint
+map, for each of the 1 + view_hypotheses hypotheses of an object.
 """
 
 from __future__ import annotations
@@ -20,7 +24,12 @@ from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import intrinsics_from_fov
 from rgb2cad.model.checkpoint import LoadedModel
 from rgb2cad.model.network import NetworkConfig, QuadrupletNet
-from rgb2cad.pipeline.estimate import EstimateConfig, estimate_image
+from rgb2cad.pipeline.estimate import (
+    EstimateConfig,
+    estimate_image,
+    photo_features,
+    silhouette_fit,
+)
 
 
 def fake_repository(object_id: str, rng: np.random.Generator, dim: int) -> ObjectRepository:
@@ -64,6 +73,23 @@ def main() -> None:
         split = ", ".join(f"{k} {v / len(images) * 1000:.1f}" for k, v in parts.items())
         print(f"{n:4d} objects: {total:7.1f} ms/image ({split}); {total / n:6.1f} ms per "
               "image per object")
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
+    repo = repos_all["obj000"]
+    repo.outline_vertices, repo.outline_faces = np.asarray(sphere.vertices), np.asarray(
+        sphere.faces)
+    config = EstimateConfig()
+    features = photo_features(model, images[0], K, (220, 140, 420, 340), config)
+    pose = np.eye(4)
+    pose[2, 3] = 3.0
+    start = time.perf_counter()
+    for _ in range(20):
+        silhouette_fit(features, repo, pose)
+    per = (time.perf_counter() - start) / 20 * 1000
+    hypotheses = 1 + config.view_hypotheses
+    print(f"verification, {len(sphere.faces)}-face mesh: {per:.2f} ms per hypothesis, "
+          f"{per * hypotheses:.1f} ms per object ({hypotheses} hypotheses)")
 
 
 if __name__ == "__main__":

@@ -256,7 +256,7 @@ def test_cross_view_transfer_step_trains_branch_d_only(train_cache):
     depth_before = {k: v.clone() for k, v in net.depth_net.state_dict().items()}
     losses = train_step(net, batch, config, "transfer", torch.Generator().manual_seed(0))
     assert set(losses) == {"local_l2_loss", "consistency_loss", "cross_view_loss", "total_loss"}
-    assert float(losses["cross_view_loss"]) > 0
+    assert float(losses["cross_view_loss"].detach()) > 0
     losses["total_loss"].backward()
     assert all(p.grad is None for p in net.depth_net.parameters())
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.rgb_net.parameters())
