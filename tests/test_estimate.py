@@ -104,11 +104,13 @@ def test_estimate_and_evaluate_on_held_out_colour_views(train_cache, tiny_run, r
     assert result.exit_code == 0, result.output
     record = json.loads(result.stdout.splitlines()[0])
     assert {"image", "object_id", "R", "t", "azimuth", "elevation", "inplane", "inliers",
-            "ok"} <= set(record)
+            "fit", "ok"} <= set(record)
+    assert 0.0 <= record["fit"] <= 1.0
     assert record["object_id"] in ("chair", "mug") and "runner_up" in record
     assert (tmp_path / "viz" / f"{inst.image.stem}.png").is_file()
     with h5py.File(tmp_path / "res.h5", "r") as f:
         assert f["R"].shape == (1, 3, 3) and f["object_id"][0].decode() == record["object_id"]
+        assert f["fit"][0] == record["fit"]
 
     out, report = tmp_path / "eval", tmp_path / "report"
     result = runner.invoke(cli, ["-q", "evaluate", "--dataset", f"views:{data}", "--repo",

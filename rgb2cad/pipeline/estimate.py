@@ -249,7 +249,8 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     (or depth map (H, W), see photo_features).
 
     Returns a JSON-ready dict: object_id, R (3x3 rows), t, azimuth, elevation, inplane
-    (radians, docs/conventions.md), inliers, matches, ok (and reason), runner_up, timings.
+    (radians, docs/conventions.md), inliers, matches, fit (the verification's agreement,
+    0..1; 1 without verify), ok (and reason), runner_up, timings.
     """
     features = photo_features(model, image, K, bbox, config)
     matched = [match_object(features, repo, config) for repo in repos.values()]
@@ -264,7 +265,7 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
         "object_id": best["object_id"], "ok": best["ok"],
         "R": pose[:3, :3].tolist(), "t": pose[:3, 3].tolist(),
         "azimuth": az, "elevation": el, "inplane": inplane,
-        "inliers": best["inliers"], "matches": best["matches"],
+        "inliers": best["inliers"], "matches": best["matches"], "fit": best["fit"],
         "seconds": {"network": features.seconds,
                     "matching": sum(m["seconds_matching"] for m in matched),
                     "pnp": sum(r["seconds_pnp"] for r in results)},

@@ -41,4 +41,6 @@ def write_results(path: Path, records: list[dict]) -> None:
             f.create_dataset(key, data=np.array([r.get(key, np.nan) for r in records],
                                                 dtype=np.float64))
         f.create_dataset("inliers", data=np.array([r.get("inliers", 0) for r in records]))
+        f.create_dataset("fit", data=np.array([r.get("fit", np.nan) for r in records],
+                                              dtype=np.float64))
         f.create_dataset("reason", data=[r.get("reason", "") for r in records], dtype=text)
