@@ -15,10 +15,10 @@ from conftest import TINY_CONFIG
 
 from rgb2cad.cache.shards import PAIRS, Shard, check_shard
 from rgb2cad.cli import main as cli
+from rgb2cad.geometry.silhouette import silhouette_mask as silhouette
 from rgb2cad.pipeline.appearance import RGBDConfig
 from rgb2cad.pipeline.builtin_objects import builtin_mesh
 from rgb2cad.pipeline.datasets import CV_FROM_PIX3D, bbox_of_mask, load_pix3d
-from rgb2cad.pipeline.overlay import silhouette
 from rgb2cad.pipeline.render import RenderOptions, render_cache
 
 

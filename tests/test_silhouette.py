@@ -67,3 +67,13 @@ def test_a_finely_tessellated_square_covers_what_the_coarse_one_does():
     fine = silhouette_cells(verts, faces, K, pose, 64, 4)
     assert np.abs(fine - coarse).max() <= 2 / 8  # at most a row of samples per cell side
     assert fine[1:3, 1:3].min() >= 0.5 and fine[0].max() == 0 and fine[:, 3].max() == 0
+
+
+def test_overlapping_triangles_leave_no_holes():
+    # A closed mesh's front and back faces overlap everywhere: the square twice, once
+    # reversed, must cover what it covers once (an even-odd fill would cancel it).
+    K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
+    v, f, pose = _square(0.2, 1.0)
+    once = silhouette_cells(v, f, K, pose, 64, 4)
+    twice = silhouette_cells(v, np.r_[f, f[:, ::-1], [[0, 1, 3]]], K, pose, 64, 4)
+    np.testing.assert_allclose(twice, once)

@@ -9,6 +9,40 @@ import numpy as np
 _SUBPIXEL_BITS = 4  # cv2.fillPoly's fixed-point shift
 
 
+def silhouette_mask(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
+                    cam_from_obj: np.ndarray, height: int, width: int,
+                    point_area: float = 0.0) -> np.ndarray:
+    """Binary mask (H, W) of a mesh (V, 3), (F, 3) projected at a pose; triangles with a
+    vertex behind the camera are dropped.
+
+    Each triangle is filled on its own (fillPoly given many polygons fills by the even-odd
+    rule and cuts holes where triangles overlap, as front and back faces of a closed mesh do).
+    Triangles under point_area px mark the pixel under their centroid instead: a 20k-face
+    mesh on a small raster then costs about 1 ms, not one call per face.
+    """
+    mask = np.zeros((height, width), np.uint8)
+    if len(faces) == 0:
+        return mask.astype(bool)
+    points = vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
+    front = (points[faces, 2] > 1e-9).all(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):  # points behind are dropped here
+        uv = points @ K.T
+        uv = uv[:, :2] / uv[:, 2:]
+    triangles = uv[faces[front]]  # (F, 3, 2)
+    triangles = triangles[np.isfinite(triangles).all(axis=(1, 2))
+                          & (np.abs(triangles) < 1e6).all(axis=(1, 2))]
+    edge1, edge2 = triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    area = 0.5 * np.abs(edge1[:, 0] * edge2[:, 1] - edge1[:, 1] * edge2[:, 0])
+    small = area < point_area
+    centre = np.round(triangles[small].mean(axis=1)).astype(int)
+    inside = (centre[:, 0] >= 0) & (centre[:, 0] < width) & (centre[:, 1] >= 0) \
+        & (centre[:, 1] < height)
+    mask[centre[inside, 1], centre[inside, 0]] = 1
+    for tri in np.round(triangles[~small] * (1 << _SUBPIXEL_BITS)).astype(np.int32):
+        cv2.fillConvexPoly(mask, tri, 1, lineType=cv2.LINE_8, shift=_SUBPIXEL_BITS)
+    return mask.astype(bool)
+
+
 def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
                      cam_from_obj: np.ndarray, image_size: int, cells: int,
                      supersample: int = 8) -> np.ndarray:
@@ -25,29 +59,15 @@ def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     """
     if len(faces) == 0:
         return np.zeros((cells, cells))
-    points = vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
-    if (points[:, 2] <= 0).any():
+    if ((vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3])[:, 2] <= 0).any():
         return np.zeros((cells, cells))
     side = cells * supersample
     # Pixel u of the image is at (u + 0.5) * scale - 0.5 of the raster (both centre-based).
     scale = side / image_size
-    uv = points @ K.T
-    uv = (uv[:, :2] / uv[:, 2:] + 0.5) * scale - 0.5
-    if not np.isfinite(uv).all() or np.abs(uv).max() > 1e6:
-        return np.zeros((cells, cells))
-    raster = np.zeros((side, side), np.uint8)
-    triangles = uv[faces]  # (F, 3, 2)
-    edge1, edge2 = triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
-    area = 0.5 * np.abs(edge1[:, 0] * edge2[:, 1] - edge1[:, 1] * edge2[:, 0])
-    # A triangle smaller than a sample marks the sample under its centroid: a 20k-face mesh
-    # then costs about 1 ms, not fillPoly's 25 (its cost is per polygon).
-    small = area < 1.0
-    centre = np.round(triangles[small].mean(axis=1)).astype(int)
-    inside = ((centre >= 0) & (centre < side)).all(axis=1)
-    raster[centre[inside, 1], centre[inside, 0]] = 1
-    polygons = np.round(triangles[~small] * (1 << _SUBPIXEL_BITS)).astype(np.int32)
-    if len(polygons):
-        cv2.fillPoly(raster, list(polygons), 1, lineType=cv2.LINE_8, shift=_SUBPIXEL_BITS)
+    raster_from_image = np.array([[scale, 0, 0.5 * scale - 0.5], [0, scale, 0.5 * scale - 0.5],
+                                  [0, 0, 1]])
+    raster = silhouette_mask(vertices, faces, raster_from_image @ K, cam_from_obj, side, side,
+                             point_area=1.0)
     return raster.reshape(cells, supersample, cells, supersample).mean(axis=(1, 3))
 
 

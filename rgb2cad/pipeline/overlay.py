@@ -7,25 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rgb2cad.geometry.camera import project, transform_points
-
-
-def silhouette(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, cam_from_obj: np.ndarray,
-               height: int, width: int) -> np.ndarray:
-    """Binary mask (H, W) of a mesh (V, 3), (F, 3) projected at a pose; empty if behind."""
-    mask = np.zeros((height, width), np.uint8)
-    if len(faces) == 0:
-        return mask.astype(bool)
-    z = transform_points(cam_from_obj, vertices)[:, 2]
-    front = (z[faces] > 1e-9).all(axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):  # vertices behind are dropped below
-        uv = project(K, cam_from_obj, vertices)
-    tris = np.round(uv[faces[front]] * 4).astype(np.int32)  # 2 bits of sub-pixel precision
-    # One call per triangle: fillPoly with many polygons fills by the even-odd rule, which
-    # would cut holes where triangles overlap.
-    for tri in tris:
-        cv2.fillConvexPoly(mask, tri, 1, lineType=cv2.LINE_8, shift=2)
-    return mask.astype(bool)
+from rgb2cad.geometry.silhouette import silhouette_mask
 
 
 def draw_estimate(rgb: np.ndarray, vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
@@ -38,7 +20,7 @@ def draw_estimate(rgb: np.ndarray, vertices: np.ndarray, faces: np.ndarray, K: n
     for pose, col in ((reference, (60, 120, 255)), (cam_from_obj, colour)):
         if pose is None:
             continue
-        mask = silhouette(vertices, faces, K, pose, h, w).astype(np.uint8)
+        mask = silhouette_mask(vertices, faces, K, pose, h, w).astype(np.uint8)
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(out, contours, -1, col, max(1, round(min(h, w) / 240)))
     for u, v in np.round(keypoints).astype(int):
