@@ -209,13 +209,19 @@ def test_cross_view_quadruplets_pair_a_colour_view_with_a_nearby_grid_view(train
 
     ds = QuadrupletDataset(train_cache, 64, 10, rgbd=SyntheticRGBD(train_cache), augment=False,
                            cross_view=True)
+    from rgb2cad.cache.shards import Shard
+
     rgbd = SyntheticRGBD(train_cache)
+    stored = []
+    for path in rgbd.by_path:
+        with Shard(path) as shard:
+            stored += list(shard.array("cam_from_obj"))
     for i in range(6):
         s = ds[i]
         assert bool(s["cross"])
         pose_c = s["pose_c"].numpy()
         # pose_c is one of the colour views' poses, and A lies within 45 degrees of it.
-        assert any(np.allclose(pose_c, rgbd.pose(j, ds._pool)) for j in range(len(rgbd)))
+        assert any(np.allclose(pose_c, pose) for pose in stored)
         assert geodesic_distance(s["pose_a"][:3, :3].numpy(), pose_c[:3, :3]) <= np.pi / 4 + 1e-6
 
 

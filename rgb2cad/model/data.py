@@ -94,11 +94,15 @@ class ShardRGBD(RGBDSource):
     def __init__(self, paths: list[Path]):
         self.items = []
         self.by_path: dict[Path, list[int]] = {}  # a shard's item indices
+        poses = []
         for path in paths:
             with Shard(path) as shard:
                 first = len(self.items)
                 self.items += [(path, i) for i in range(shard.num_views)]
                 self.by_path[path] = list(range(first, len(self.items)))
+                poses.append(shard.array("cam_from_obj"))
+        # Read once here, not per sample: the cross-view sampling asks for a pose every item.
+        self.poses = np.concatenate(poses) if poses else np.zeros((0, 4, 4))
 
     def __len__(self) -> int:
         return len(self.items)
@@ -109,10 +113,9 @@ class ShardRGBD(RGBDSource):
         K = shard.K
         return shard.depth(view), (K[view] if K.ndim == 3 else K), shard.rgb(view)
 
-    def pose(self, index, pool) -> np.ndarray:
+    def pose(self, index: int) -> np.ndarray:
         """cam_from_obj (4, 4) of item `index`."""
-        path, view = self.items[index]
-        return pool.get(path).array("cam_from_obj")[view]
+        return self.poses[index]
 
 
 class SyntheticRGBD(ShardRGBD):
@@ -229,7 +232,7 @@ class QuadrupletDataset(torch.utils.data.Dataset):
         colour = None
         if self.cross_view and self.rgbd.by_path.get(entry.rgbd_path):
             colour = int(rng.choice(self.rgbd.by_path[entry.rgbd_path]))
-            pose_c = self.rgbd.pose(colour, self._pool)
+            pose_c = self.rgbd.pose(colour)
             near = np.flatnonzero(geodesic_distances(pose_c[:3, :3], poses[:, :3, :3])
                                   <= self.pairs.cross_max_angle)
         for _ in range(20):

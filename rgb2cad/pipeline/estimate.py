@@ -137,24 +137,27 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
 def match_object(features: PhotoFeatures, repo: ObjectRepository,
                  config: EstimateConfig) -> dict:
     """Matches of a photo's keypoints to one object's repository, with a score (the sum of
-    their similarities) that ranks objects of a catalogue before any PnP."""
+    their similarities) that ranks objects of a catalogue before any PnP; "views" are the
+    repository views, most voted first, for the view hypotheses."""
     t0 = time.perf_counter()
+    sim_all = features.descriptors @ repo.descriptors.T
     q, r, sim = match_descriptors(features.descriptors, repo.descriptors, repo.xyz, repo.size,
                                   config.ratio, repo_view=repo.view,
-                                  vote_views=config.vote_views)
-    return {"repo": repo, "q": q, "r": r, "score": float(sim.sum()),
+                                  vote_views=config.vote_views, sim=sim_all)
+    views = voted_views(sim_all, repo.view) if sim_all.size else np.zeros(0, int)
+    return {"repo": repo, "q": q, "r": r, "score": float(sim.sum()), "views": views,
             "seconds_matching": time.perf_counter() - t0}
 
 
-def view_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
+def view_hypotheses(features: PhotoFeatures, matched: dict,
                     config: EstimateConfig) -> list[tuple[np.ndarray, np.ndarray]]:
     """(query, repository) index arrays of the matches to each of the view_hypotheses most
-    voted repository views alone."""
+    voted repository views alone (`matched` from match_object)."""
+    repo = matched["repo"]
     if config.view_hypotheses <= 0 or len(features.descriptors) == 0:
         return []
-    order = voted_views(features.descriptors @ repo.descriptors.T, repo.view)
     hypotheses = []
-    for v in order[:config.view_hypotheses]:
+    for v in matched["views"][:config.view_hypotheses]:
         sel = np.flatnonzero(repo.view == v)
         q, r, _ = match_descriptors(features.descriptors, repo.descriptors[sel], repo.xyz[sel],
                                     repo.size, config.ratio)
@@ -234,7 +237,7 @@ def solve_object(features: PhotoFeatures, matched: dict, K: np.ndarray,
     verified (solve_hypotheses), with the stage timings."""
     t0 = time.perf_counter()
     repo = matched["repo"]
-    hypotheses = [(matched["q"], matched["r"]), *view_hypotheses(features, repo, config)]
+    hypotheses = [(matched["q"], matched["r"]), *view_hypotheses(features, matched, config)]
     t1 = time.perf_counter()
     out = solve_hypotheses(features, repo, hypotheses, K, config)
     out["seconds_matching"] = matched["seconds_matching"] + t1 - t0
