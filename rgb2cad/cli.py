@@ -53,7 +53,12 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
 
 
 def _hypothesis_options(command):
-    """--view-hypotheses and --verify, shared by estimate and evaluate."""
+    """--view-hypotheses, --verify and --search-candidates, shared by estimate and evaluate."""
+    command = click.option(
+        "--search-candidates", type=click.IntRange(min=0), default=3, show_default=True,
+        help="With --verify: the repository views' rotations, placed on the keypoint map, join "
+             "the PnP hypotheses, and this many best-fitting candidates are refined by a local "
+             "search of the fit (150 fits each); 0 switches the search off.")(command)
     command = click.option(
         "--verify/--no-verify", default=True, show_default=True,
         help="Pick the pose hypothesis that best fits the photo: the model's silhouette "
@@ -289,7 +294,8 @@ def _images(paths: tuple[Path, ...]) -> list[Path]:
 @click.option("--device", default="cpu", show_default=True)
 @click.pass_context
 def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_mm, sensor_mm,
-             bbox, out_path, viz_dir, size, view_hypotheses, verify, device) -> None:
+             bbox, out_path, viz_dir, size, view_hypotheses, verify, search_candidates,
+             device) -> None:
     """Estimate the object's pose in photos (files or folders of images).
 
     Prints one JSON line per image: image, object_id, R (rows), t (CAD units), azimuth,
@@ -323,7 +329,9 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
     except (FileNotFoundError, KeyError, ValueError, OSError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) else str(exc)
         raise click.ClickException(message) from None
-    config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify)
+    config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify,
+                            search_candidates=search_candidates,
+                            view_candidates=search_candidates > 0)
     records, failures = [], 0
     for path in _images(images):
         try:
@@ -377,7 +385,7 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
 @click.option("--device", default="cpu", show_default=True)
 @click.pass_context
 def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir, group_by,
-             modality, size, view_hypotheses, verify, device) -> None:
+             modality, size, view_hypotheses, verify, search_candidates, device) -> None:
     """Evaluate on an annotated data set with the ground-truth boxes: the paper's Az., El.,
     Pl. accuracy at pi/6, Acc_pi/6 and MedErr per object and overall, for each method."""
     from rgb2cad.cache.repository import read_repository
@@ -396,7 +404,9 @@ def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir
     if not instances:
         raise click.ClickException(f"{dataset_spec}: no annotated instances found")
     methods = methods or ("ours", "template", "random")
-    config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify)
+    config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify,
+                            search_candidates=search_candidates,
+                            view_candidates=search_candidates > 0)
     results = run_evaluation(instances, repos, model, tuple(methods), config,
                              progress=not ctx.obj["quiet"], modality=modality)
     summary = tables(results, group_by)

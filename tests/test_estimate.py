@@ -232,6 +232,47 @@ def test_verification_prefers_the_hypothesis_whose_silhouette_fits(repo):
         assert geodesic_distance(out["cam_from_obj"][:3, :3], expected[:3, :3]) < 1e-3
 
 
+def test_the_pose_search_corrects_a_hypothesis_20_degrees_off(repo):
+    """The only PnP hypothesis is exact at a pose 20 degrees from the true one; with a keypoint
+    map that covers the object at the true pose, the search (from the hypothesis and from the
+    repository views placed on the map) ends within a few degrees of it. Without the search
+    the hypothesis stands."""
+    import cv2
+
+    from rgb2cad.geometry.camera import project
+    from rgb2cad.geometry.pose_search import turned_about
+    from rgb2cad.geometry.silhouette import silhouette_cells
+    from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
+    from rgb2cad.pipeline.estimate import (
+        EstimateConfig,
+        PhotoFeatures,
+        model_centre,
+        solve_hypotheses,
+    )
+
+    chair = read_repository(repo)["chair"]
+    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
+    centre = model_centre(chair)
+    true_pose = look_at_pose(centre, 2.5 * chair.size, 0.3, 0.4, 0.0, chair.up_axis)
+    start = turned_about(true_pose, centre, cv2.Rodrigues(np.radians([0.0, 20.0, 0.0]))[0])
+    points = chair.xyz[:30]
+    prob_map = silhouette_cells(chair.outline_vertices, chair.outline_faces, K, true_pose,
+                                256, 16)
+    features = PhotoFeatures(project(K, start, points), np.zeros((30, 4)), np.ones(30),
+                             np.zeros(4), 16.0, 0.0, prob_map, K, 256)
+    hypotheses = [(np.arange(30), np.arange(30))]
+    searched = solve_hypotheses(features, chair, hypotheses, K, EstimateConfig())
+    plain = solve_hypotheses(features, chair, hypotheses, K,
+                             EstimateConfig(search_candidates=0, view_candidates=False))
+    assert geodesic_distance(plain["cam_from_obj"][:3, :3], start[:3, :3]) < 1e-3
+    assert plain["inliers"] == 30
+    assert searched["ok"] and searched["fit"] > plain["fit"]
+    assert geodesic_distance(searched["cam_from_obj"][:3, :3], true_pose[:3, :3]) \
+        < np.radians(6)
+    # The searched pose counts as inliers the matches it reprojects within the threshold.
+    assert 0 <= searched["inliers"] <= searched["matches"] == 30
+
+
 def test_descriptor_fit_is_one_where_the_photo_shows_the_models_descriptors(repo):
     """A descriptor map holding, in each cell, the descriptor of the repository keypoint that
     projects there at the true pose fits that pose exactly, and a pose turned away badly."""

@@ -16,7 +16,9 @@ import numpy as np
 import torch
 
 from rgb2cad.cache.repository import ObjectRepository
+from rgb2cad.geometry.camera import project
 from rgb2cad.geometry.pnp import solve_pnp_ransac
+from rgb2cad.geometry.pose_search import local_search, place_on_mask
 from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
 from rgb2cad.geometry.viewpoint import angles_from_rotation, geodesic_distances
 from rgb2cad.model.augment import scale_crop_matrix, warp
@@ -48,6 +50,13 @@ class EstimateConfig:
     # RANSAC iterations of each view hypothesis: where a view's matches hold no consensus
     # (another object, a wrong view) USAC runs them all, so fewer keep 9 PnPs cheap.
     hypothesis_iterations: int = 300
+    # With verify, a search for the best-fitting pose (beyond the paper): the repository
+    # views' rotations, placed on the keypoint map (view_candidates), join the PnP
+    # hypotheses, and the search_candidates best-fitting ones are refined by a local search
+    # of the fit (search_evaluations fits each; 0 candidates switch the search off).
+    view_candidates: bool = True
+    search_candidates: int = 3
+    search_evaluations: int = 150
 
 
 @dataclass
@@ -203,32 +212,106 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
     return max(0.0, float(sims.sum()) / len(sel))
 
 
+def pose_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray) -> float:
+    """Verification's score of a pose: silhouette_fit x descriptor_fit, in [0, 1]."""
+    return (silhouette_fit(features, repo, cam_from_obj)
+            * descriptor_fit(features, repo, cam_from_obj))
+
+
+def model_centre(repo: ObjectRepository) -> np.ndarray:
+    """(3,) the centre of the outline mesh's bounding box, in the object frame."""
+    if len(repo.outline_vertices) == 0:
+        return np.zeros(3)
+    return (repo.outline_vertices.min(axis=0) + repo.outline_vertices.max(axis=0)) / 2
+
+
+def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository) -> list[np.ndarray]:
+    """The rotation of every repository view, placed on the photo's keypoint map
+    (pose_search.place_on_mask): pose candidates that need no matches."""
+    poses = []
+    for view in repo.view_cam_from_obj:
+        pose = place_on_mask(repo.outline_vertices, repo.outline_faces, view[:3, :3],
+                             model_centre(repo), features.K_crop, features.input_size,
+                             features.prob_map, 10.0 * repo.size)
+        if pose is not None:
+            poses.append(pose)
+    return poses
+
+
+@dataclass
+class _Candidate:
+    cam_from_obj: np.ndarray  # (4, 4)
+    fit: float
+    q: np.ndarray | None = None  # (M,) the PnP's query indices; None for searched poses
+    inliers: np.ndarray | None = None  # (I,) indices into q
+
+
+def _reprojection_inliers(features: PhotoFeatures, repo: ObjectRepository,
+                          hypotheses: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray,
+                          cam_from_obj: np.ndarray, config: EstimateConfig):
+    """The distinct matches of all hypotheses, and which of them (indices) a pose reprojects
+    within the RANSAC threshold."""
+    pairs = np.unique(np.concatenate([np.stack([q, r], axis=1) for q, r in hypotheses]
+                                     + [np.zeros((0, 2), int)]).astype(int), axis=0)
+    q, r = pairs[:, 0], pairs[:, 1]
+    if len(pairs) == 0:
+        return q, np.zeros(0, int)
+    error = np.linalg.norm(project(K, cam_from_obj, repo.xyz[r]) - features.pixels[q], axis=1)
+    return q, np.flatnonzero(error < config.threshold_cells * features.cell_px)
+
+
 def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
                      hypotheses: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray,
                      config: EstimateConfig) -> dict:
     """RANSAC + PnP on each (query, repository) hypothesis (the first with `iterations`, the
-    others with `hypothesis_iterations`); the winner (ok first, then with
-    verify the silhouette fit times the descriptor fit, else the inliers) as a dict with ok,
-    cam_from_obj, inliers, matches, fit, score, reason, inlier_pixels."""
-    best = None
+    others with `hypothesis_iterations`); with verify, the pose search (EstimateConfig) adds
+    its candidates. The winner (with verify the best pose_fit, else the most inliers; ties go
+    to the most inliers) as a dict with ok, cam_from_obj, inliers, matches, fit, score,
+    reason, inlier_pixels. A searched pose's inliers are those of all hypotheses' matches
+    that it reprojects within the RANSAC threshold."""
+    candidates, reasons = [], []
     for k, (q, r) in enumerate(hypotheses):
         iterations = config.iterations if k == 0 else config.hypothesis_iterations
         result = solve_pnp_ransac(repo.xyz[r], features.pixels[q], K,
                                   config.threshold_cells * features.cell_px, iterations,
                                   config.min_inliers, config.refine)
-        fit = (silhouette_fit(features, repo, result.cam_from_obj)
-               * descriptor_fit(features, repo, result.cam_from_obj)
-               if result.ok and config.verify else 1.0)
-        score = fit if config.verify else len(result.inliers)
-        # Ties (no map, no outline mesh) go to the most inliers.
-        key = (result.ok, score, len(result.inliers))
-        if best is None or key > best[4]:
-            best = (result, q, fit, score, key)
-    result, q, fit, score, _ = best
-    return {"object_id": repo.object_id, "ok": result.ok, "cam_from_obj": result.cam_from_obj,
-            "inliers": int(len(result.inliers)), "matches": int(len(q)), "fit": float(fit),
-            "score": float(score), "reason": result.reason,
-            "inlier_pixels": features.pixels[q][result.inliers]}
+        if not result.ok:
+            reasons.append(result.reason)
+            continue
+        fit = pose_fit(features, repo, result.cam_from_obj) if config.verify else 1.0
+        candidates.append(_Candidate(result.cam_from_obj, fit, q, result.inliers))
+    searching = (config.verify and features.prob_map is not None
+                 and len(repo.outline_faces) > 0)
+    if searching and config.view_candidates:
+        candidates += [_Candidate(p, pose_fit(features, repo, p))
+                       for p in placed_view_poses(features, repo)]
+
+    def key(c: _Candidate):
+        count = -1 if c.inliers is None else len(c.inliers)
+        return (c.fit, count) if config.verify else (count,)
+
+    if searching and config.search_candidates > 0:
+        candidates.sort(key=key, reverse=True)
+        for start in candidates[:config.search_candidates]:
+            pose, fit, _ = local_search(lambda p: pose_fit(features, repo, p),
+                                        start.cam_from_obj, model_centre(repo),
+                                        config.search_evaluations)
+            candidates.append(_Candidate(pose, fit))
+    if not candidates:
+        return {"object_id": repo.object_id, "ok": False, "cam_from_obj": np.eye(4),
+                "inliers": 0, "matches": int(len(hypotheses[0][0])) if hypotheses else 0,
+                "fit": 0.0 if config.verify else 1.0, "score": 0.0,
+                "reason": reasons[0] if reasons else "no match hypotheses",
+                "inlier_pixels": np.zeros((0, 2))}
+    best = max(candidates, key=key)
+    if best.q is None:
+        best.q, best.inliers = _reprojection_inliers(features, repo, hypotheses, K,
+                                                     best.cam_from_obj, config)
+    return {"object_id": repo.object_id, "ok": True, "cam_from_obj": best.cam_from_obj,
+            "inliers": int(len(best.inliers)), "matches": int(len(best.q)),
+            "fit": float(best.fit),
+            "score": float(best.fit if config.verify else len(best.inliers)), "reason": "",
+            "inlier_pixels": features.pixels[best.q][best.inliers]}
 
 
 def solve_object(features: PhotoFeatures, matched: dict, K: np.ndarray,

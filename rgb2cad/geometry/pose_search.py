@@ -1,0 +1,109 @@
+"""Local search of a pose that maximises a score (the fit of a model to a photo), and the
+placement of a rotation on an object mask: no gradients, so any score will do."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import cv2
+import numpy as np
+
+from rgb2cad.geometry.silhouette import silhouette_cells
+
+
+def turned_about(cam_from_obj: np.ndarray, centre_obj: np.ndarray,
+                 cam_rotation: np.ndarray) -> np.ndarray:
+    """cam_from_obj (4, 4) turned by cam_rotation (3, 3, camera frame) about the object point
+    centre_obj (3,), which stays where it was in the camera (and so in the image)."""
+    centre_cam = cam_from_obj[:3, :3] @ centre_obj + cam_from_obj[:3, 3]
+    out = cam_from_obj.copy()
+    out[:3, :3] = cam_rotation @ cam_from_obj[:3, :3]
+    out[:3, 3] = cam_rotation @ (cam_from_obj[:3, 3] - centre_cam) + centre_cam
+    return out
+
+
+def moved_pose(cam_from_obj: np.ndarray, centre_obj: np.ndarray, move: int, angle: float,
+               shift: float) -> np.ndarray:
+    """One of the six moves of a pose (move 0..5), signed by the sign of angle and shift:
+    turned by angle (radians) about the camera's x, y or z axis through centre_obj (0-2);
+    moved by shift x the centre's depth along the camera's x or y (3, 4); or moved by shift
+    of its distance along the ray through the object's origin (5)."""
+    if move < 3:
+        return turned_about(cam_from_obj, centre_obj, cv2.Rodrigues(np.eye(3)[move] * angle)[0])
+    out = cam_from_obj.copy()
+    if move < 5:
+        centre_depth = (cam_from_obj[:3, :3] @ centre_obj + cam_from_obj[:3, 3])[2]
+        out[:3, 3] += np.eye(3)[move - 3] * shift * centre_depth
+    else:
+        out[:3, 3] *= 1.0 + shift
+    return out
+
+
+def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
+                 centre_obj: np.ndarray, evaluations: int, angle: float = np.radians(10.0),
+                 shift: float = 0.02, min_angle: float = np.radians(1.0)):
+    """Pattern search: try each move (moved_pose) both ways and keep every one that raises the
+    score; after a round without a gain halve the steps. Stops after `evaluations` scores or
+    once the angle falls below min_angle.
+
+    Returns (cam_from_obj (4, 4), its score, the number of scores evaluated)."""
+    best = float(score(cam_from_obj))
+    used = 1
+    while used < evaluations and angle >= min_angle:
+        gained = False
+        for move in range(6):
+            for sign in (1.0, -1.0):
+                if used >= evaluations:
+                    break
+                candidate = moved_pose(cam_from_obj, centre_obj, move, sign * angle,
+                                       sign * shift)
+                value = float(score(candidate))
+                used += 1
+                if value > best:
+                    best, cam_from_obj, gained = value, candidate, True
+        if not gained:
+            angle, shift = angle / 2, shift / 2
+    return cam_from_obj, best, used
+
+
+def place_on_mask(vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,
+                  centre_obj: np.ndarray, K: np.ndarray, image_size: int,
+                  mask_cells: np.ndarray, reference_depth: float) -> np.ndarray | None:
+    """A pose with the given rotation (3, 3) whose silhouette lies on a soft object mask.
+
+    The object's centre goes on the ray through the mask's centroid, at the depth where the
+    silhouette's area matches the mask's (the area falls with the square of the depth; two
+    estimates, the second measured at the first's depth).
+
+    Args:
+        vertices: (P, 3), faces: (F, 3) the mesh; centre_obj: (3,) the point put on the ray;
+        K: (3, 3) of the square image of side image_size px; mask_cells: (c, c) in [0, 1] on
+        the image's cell grid; reference_depth: a depth at which the whole model is in front
+        of the camera (a few times its size).
+    Returns:
+        cam_from_obj (4, 4), or None for an empty mask or an empty silhouette.
+    """
+    cells = mask_cells.shape[0]
+    mass = float(mask_cells.sum())
+    if mass <= 0:
+        return None
+    stride = image_size / cells
+    rows, cols = np.mgrid[:cells, :cells]
+    # A cell's centre is at pixel (index + 0.5) * stride - 0.5 (OpenCV pixel centres).
+    u = ((cols * mask_cells).sum() / mass + 0.5) * stride - 0.5
+    v = ((rows * mask_cells).sum() / mass + 0.5) * stride - 0.5
+    ray = np.linalg.solve(K, np.array([u, v, 1.0]))
+    ray = ray / ray[2]
+    pose = np.eye(4)
+    pose[:3, :3] = rotation
+    pose[:3, 3] = ray * reference_depth - rotation @ centre_obj
+    depth = reference_depth
+    # Twice: at the reference depth the silhouette covers few cells, and its area on the
+    # grid is coarse; the second estimate measures it at about the right size.
+    for _ in range(2):
+        area = silhouette_cells(vertices, faces, K, pose, image_size, cells).sum()
+        if area <= 0:
+            return None
+        depth = depth * np.sqrt(area / mass)
+        pose[:3, 3] = ray * depth - rotation @ centre_obj
+    return pose

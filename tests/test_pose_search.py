@@ -1,0 +1,78 @@
+"""The pose search's moves, local search and placement, against known answers."""
+
+import cv2
+import numpy as np
+
+from rgb2cad.geometry.pose_search import local_search, moved_pose, place_on_mask, turned_about
+from rgb2cad.geometry.silhouette import silhouette_cells
+from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
+from rgb2cad.pipeline.builtin_objects import builtin_mesh
+
+
+def _pose(seed: int = 0) -> np.ndarray:
+    return look_at_pose(np.array([0.1, -0.2, 0.3]), 3.0, 0.7 + seed, 0.4, 0.1, "z")
+
+
+def test_a_turn_about_the_centre_keeps_the_centre_and_composes_the_rotation():
+    pose, centre = _pose(), np.array([0.1, -0.2, 0.3])
+    turn = cv2.Rodrigues(np.array([0.0, 0.3, 0.0]))[0]
+    turned = turned_about(pose, centre, turn)
+    np.testing.assert_allclose(turned[:3, :3] @ centre + turned[:3, 3],
+                               pose[:3, :3] @ centre + pose[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(turned[:3, :3], turn @ pose[:3, :3], atol=1e-12)
+    assert abs(geodesic_distance(turned[:3, :3], pose[:3, :3]) - 0.3) < 1e-9
+
+
+def test_the_moves_shift_along_the_camera_axes_and_the_ray():
+    pose, centre = _pose(), np.array([0.1, -0.2, 0.3])
+    depth = (pose[:3, :3] @ centre + pose[:3, 3])[2]
+    np.testing.assert_allclose(moved_pose(pose, centre, 3, 0.0, 0.1)[:3, 3] - pose[:3, 3],
+                               [0.1 * depth, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(moved_pose(pose, centre, 4, 0.0, -0.1)[:3, 3] - pose[:3, 3],
+                               [0, -0.1 * depth, 0], atol=1e-12)
+    np.testing.assert_allclose(moved_pose(pose, centre, 5, 0.0, 0.1)[:3, 3],
+                               1.1 * pose[:3, 3], atol=1e-12)
+
+
+def test_local_search_climbs_to_the_best_pose_from_20_degrees_away():
+    target, centre = _pose(), np.array([0.1, -0.2, 0.3])
+    depth = target[2, 3]
+
+    def score(pose):
+        return -(geodesic_distance(pose[:3, :3], target[:3, :3])
+                 + np.linalg.norm(pose[:3, 3] - target[:3, 3]) / depth)
+
+    start = turned_about(target, centre, cv2.Rodrigues(np.radians([12.0, -10.0, 11.0]))[0])
+    start[:3, 3] += [0.05, -0.04, 0.2]
+    pose, value, used = local_search(score, start, centre, evaluations=400)
+    assert geodesic_distance(start[:3, :3], target[:3, :3]) > np.radians(19)
+    assert geodesic_distance(pose[:3, :3], target[:3, :3]) < np.radians(1.5)
+    assert np.linalg.norm(pose[:3, 3] - target[:3, 3]) < 0.02 * depth
+    assert used <= 400 and value == score(pose)
+
+
+def test_local_search_stops_at_its_budget():
+    calls = []
+
+    def score(pose):
+        calls.append(1)
+        return 0.0
+
+    local_search(score, _pose(), np.zeros(3), evaluations=7)
+    assert len(calls) == 7
+
+
+def test_placement_on_the_silhouette_of_the_true_pose_finds_its_translation():
+    mesh = builtin_mesh("chair")
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
+    true_pose = look_at_pose(centre, 3.0, 0.5, 0.3, 0.0, "z")
+    true_pose[:3, 3] += [0.2, -0.1, 0.0]  # off the optical axis
+    mask = silhouette_cells(vertices, faces, K, true_pose, 256, 16)
+    pose = place_on_mask(vertices, faces, true_pose[:3, :3], centre, K, 256, mask, 10.0)
+    np.testing.assert_allclose(pose[:3, :3], true_pose[:3, :3])
+    # Centroid and area on a 16 x 16 grid: a few per cent of the distance.
+    assert np.linalg.norm(pose[:3, 3] - true_pose[:3, 3]) < 0.05 * np.linalg.norm(true_pose[:3, 3])
+    assert place_on_mask(vertices, faces, true_pose[:3, :3], centre, K, 256,
+                         np.zeros((16, 16)), 10.0) is None
