@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -73,6 +73,9 @@ class PhotoFeatures:
     K_crop: np.ndarray | None = None  # (3, 3) the network input's intrinsics
     input_size: int = 0  # the network input's side, px
     desc_map: np.ndarray | None = None  # (h, w, D) descriptors of every cell
+    # (object id, view) -> (h * w, N_v) similarities of every cell to the view's keypoints,
+    # filled by descriptor_fit as it needs them (a pose search asks for a few views often).
+    view_similarity: dict = field(default_factory=dict)
 
 
 class EstimateError(ValueError):
@@ -199,8 +202,13 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
     sel = np.flatnonzero(repo.view == nearest)
     if len(sel) == 0:
         return 0.0
-    points = repo.xyz[sel] @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
     h, w = features.desc_map.shape[:2]
+    key = (repo.object_id, nearest)
+    if key not in features.view_similarity:
+        features.view_similarity[key] = (features.desc_map.reshape(h * w, -1)
+                                         @ repo.descriptors[sel].T)
+    similarity = features.view_similarity[key]
+    points = repo.xyz[sel] @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
     stride = features.input_size / w
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = points @ features.K_crop.T
@@ -208,7 +216,7 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
     ok = (points[:, 2] > 0) & np.isfinite(cells).all(axis=1)
     ok &= (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
     cols, rows = cells[ok].astype(int).T
-    sims = np.einsum("nd,nd->n", features.desc_map[rows, cols], repo.descriptors[sel][ok])
+    sims = similarity[rows * w + cols, np.flatnonzero(ok)]
     return max(0.0, float(sims.sum()) / len(sel))
 
 
