@@ -7,14 +7,18 @@ objects hold 20 views x 100 keypoints of 2048-d descriptors each (their values d
 the cost, so they are random). Each image is matched against every object, as `estimate`
 does without --object. Target: under 100 ms per image per object on the 2-core machine.
 
-Random descriptors make every PnP fail fast, so no hypothesis reaches verification; the
-last line times that step alone: the silhouette of a 20480-face mesh against the keypoint
-map, for each of the 1 + view_hypotheses hypotheses of an object.
+Random descriptors make every PnP fail fast, so no hypothesis reaches verification, and these
+repositories have no outline mesh, so there is no pose search. The last lines time those
+steps: the silhouette of a 20480-face mesh against the keypoint map, for each of the
+1 + view_hypotheses hypotheses of an object; then one object's whole estimate with an outline
+mesh (the built-in mug, 1152 faces, and the 20480-face sphere), with the pose search
+(the default) and without it (--search-candidates 0), measured side by side.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -24,6 +28,7 @@ from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import intrinsics_from_fov
 from rgb2cad.model.checkpoint import LoadedModel
 from rgb2cad.model.network import NetworkConfig, QuadrupletNet
+from rgb2cad.pipeline.builtin_objects import builtin_mesh
 from rgb2cad.pipeline.estimate import (
     EstimateConfig,
     estimate_image,
@@ -90,6 +95,21 @@ def main() -> None:
     hypotheses = 1 + config.view_hypotheses
     print(f"verification, {len(sphere.faces)}-face mesh: {per:.2f} ms per hypothesis, "
           f"{per * hypotheses:.1f} ms per object ({hypotheses} hypotheses)")
+    mug = builtin_mesh("mug")
+    for name, mesh in (("mug", mug), ("sphere", sphere)):
+        repo = dataclasses.replace(repos_all["obj000"], outline_vertices=np.asarray(mesh.vertices),
+                                   outline_faces=np.asarray(mesh.faces), size=1.0)
+        row = []
+        for label, cfg in (("search", EstimateConfig()),
+                           ("no search", EstimateConfig(search_candidates=0,
+                                                        view_candidates=False))):
+            estimate_image(model, images[0], K, {"obj000": repo}, (220, 140, 420, 340), cfg)
+            start = time.perf_counter()
+            for image in images:
+                estimate_image(model, image, K, {"obj000": repo}, (220, 140, 420, 340), cfg)
+            row.append(f"{label} {(time.perf_counter() - start) / len(images) * 1000:.1f}")
+        print(f"1 object with a {len(mesh.faces)}-face outline ({name}): ms/image "
+              + ", ".join(row))
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ repository, RANSAC + PnP in the full image's camera.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -19,7 +20,7 @@ from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import project
 from rgb2cad.geometry.pnp import solve_pnp_ransac
 from rgb2cad.geometry.pose_search import local_search, place_on_mask
-from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
+from rgb2cad.geometry.silhouette import clustered_mesh, silhouette_cells, soft_iou
 from rgb2cad.geometry.viewpoint import angles_from_rotation, geodesic_distances
 from rgb2cad.model.augment import scale_crop_matrix, warp
 from rgb2cad.model.checkpoint import LoadedModel
@@ -57,6 +58,9 @@ class EstimateConfig:
     view_candidates: bool = True
     search_candidates: int = 3
     search_evaluations: int = 150
+    # Fits use the outline mesh coarsened (vertex clustering) to at most this many faces: a
+    # silhouette on the 16 x 16 grid needs no more, and a search fits a pose some 500 times.
+    fit_faces: int = 2000
 
 
 @dataclass
@@ -277,6 +281,10 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
     to the most inliers) as a dict with ok, cam_from_obj, inliers, matches, fit, score,
     reason, inlier_pixels. A searched pose's inliers are those of all hypotheses' matches
     that it reprojects within the RANSAC threshold."""
+    if len(repo.outline_faces) > config.fit_faces:
+        vertices, faces = clustered_mesh(repo.outline_vertices, repo.outline_faces,
+                                         config.fit_faces)
+        repo = dataclasses.replace(repo, outline_vertices=vertices, outline_faces=faces)
     candidates, reasons = [], []
     for k, (q, r) in enumerate(hypotheses):
         iterations = config.iterations if k == 0 else config.hypothesis_iterations
