@@ -240,11 +240,11 @@ def model_centre(repo: ObjectRepository) -> np.ndarray:
 def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository) -> list[np.ndarray]:
     """The rotation of every repository view, placed on the photo's keypoint map
     (pose_search.place_on_mask): pose candidates that need no matches."""
-    poses = []
+    poses, centre = [], model_centre(repo)
     for view in repo.view_cam_from_obj:
-        pose = place_on_mask(repo.outline_vertices, repo.outline_faces, view[:3, :3],
-                             model_centre(repo), features.K_crop, features.input_size,
-                             features.prob_map, 10.0 * repo.size)
+        pose = place_on_mask(repo.outline_vertices, repo.outline_faces, view[:3, :3], centre,
+                             features.K_crop, features.input_size, features.prob_map,
+                             10.0 * repo.size)
         if pose is not None:
             poses.append(pose)
     return poses
