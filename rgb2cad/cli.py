@@ -122,6 +122,7 @@ def render(ctx, cad_dir, out_dir, az_step, el_step, size, fov_deg, distances, up
     step at three distances, as z-depth. Shards are keyed by mesh content and settings: a
     rerun skips finished ones and repairs damaged ones. Exit code 1 if any object failed.
     """
+    from rgb2cad.cache.lock import CacheLockedError
     from rgb2cad.pipeline.appearance import RGBDConfig
     from rgb2cad.pipeline.builtin_objects import write_builtin_objects
     from rgb2cad.pipeline.meshes import MeshError
@@ -142,7 +143,7 @@ def render(ctx, cad_dir, out_dir, az_step, el_step, size, fov_deg, distances, up
         cad_dir = write_builtin_objects(out_dir / "builtin_cad")
     try:
         summary = render_cache(cad_dir, out_dir, config, options, rgbd=rgbd)
-    except (MeshError, FileNotFoundError) as exc:
+    except (MeshError, FileNotFoundError, CacheLockedError) as exc:
         raise click.ClickException(str(exc)) from None
     rate = summary.views_rendered / summary.seconds if summary.seconds > 0 else 0.0
     click.echo(f"rendered {len(summary.rendered)}, cached {len(summary.cached)}, "

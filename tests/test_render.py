@@ -240,6 +240,36 @@ def test_bad_options_are_usage_errors(tmp_path):
     assert result.exit_code == 1 and "CAD folder not found" in result.output
 
 
+def test_a_second_render_into_a_cache_in_use_stops_with_a_clear_error(tmp_path):
+    """Another process holds the cache (a render in progress): render refuses before it
+    touches anything (it would delete that render's temporary files), and names the holder;
+    once the holder is gone (killed, so the OS dropped its lock), rendering goes ahead."""
+    cache = tmp_path / "cache"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\n"
+         "from rgb2cad.cache.lock import exclusive_lock\n"
+         f"with exclusive_lock({str(cache)!r}, 'rgb2cad render'):\n"
+         "    print('locked', flush=True); time.sleep(60)\n"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        (cache / "shards").mkdir(parents=True, exist_ok=True)
+        (cache / "shards" / "x.h5.tmp-1").write_text("a render's file in progress")
+        cad = write_builtin_objects(tmp_path / "cad", ["mug"])
+        result = CliRunner().invoke(cli, ["render", "--cad-dir", str(cad), "--out", str(cache)])
+        assert result.exit_code == 1
+        assert "rgb2cad render (pid" in result.output and "is writing to this folder" \
+            in result.output
+        assert (cache / "shards" / "x.h5.tmp-1").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    from rgb2cad.cache.lock import exclusive_lock
+
+    with exclusive_lock(cache, "test"):  # free again
+        pass
+
+
 def test_rgbd_views_are_aligned_with_the_object_depth(tmp_path):
     from rgb2cad.pipeline.appearance import RGBDConfig
 

@@ -24,6 +24,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from rgb2cad.cache.atomic import remove_stale_temporaries, write_text_atomic
+from rgb2cad.cache.lock import exclusive_lock
 from rgb2cad.cache.render_index import write_render_index
 from rgb2cad.cache.shards import DEPTH, RGBD, ShardKind, cache_key, check_shard
 from rgb2cad.pipeline.appearance import RGBDConfig
@@ -92,8 +93,13 @@ def render_cache(
     Renders the depth grid of `config` and, when `rgbd.views > 0`, that many randomised colour
     views with aligned object depth. One bad mesh or one Blender crash fails that object only.
     Complete shards whose key matches are skipped unless options.force; damaged ones are
-    rendered again.
+    rendered again. Raises CacheLockedError while another process renders into out_dir.
     """
+    with exclusive_lock(Path(out_dir), "rgb2cad render"):
+        return _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd)
+
+
+def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> RenderSummary:
     config = config or RenderConfig()
     options = options or RenderOptions()
     rgbd = rgbd or RGBDConfig()
