@@ -301,7 +301,7 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
 
     Prints one JSON line per image: image, object_id, R (rows), t (CAD units), azimuth,
     elevation, inplane (radians), inliers, fit (0..1, how well the pose fits the photo), ok
-    (false with a reason when too few matches).
+    (false with a reason when no pose was found).
     An unreadable image is reported by name and the batch goes on. Needs no Blender.
     """
     import json as json_module
