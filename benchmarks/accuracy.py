@@ -76,7 +76,7 @@ def main() -> None:
         export_repository(args.cache, run, repo_path, progress=False)
         repos, model = read_repository(repo_path), load_model(run)
         plain = EstimateConfig(view_hypotheses=0, verify=False)
-        no_search = EstimateConfig(search_candidates=0, view_candidates=False)
+        no_search = EstimateConfig(search_candidates=0)
         row = [accuracy(views, repos, model, "ours", EstimateConfig(), "rgb"),
                accuracy(views, repos, model, "ours", no_search, "rgb"),
                accuracy(views, repos, model, "ours", plain, "rgb"),

@@ -81,9 +81,8 @@ def main() -> None:
     import trimesh
 
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
-    repo = repos_all["obj000"]
-    repo.outline_vertices, repo.outline_faces = np.asarray(sphere.vertices), np.asarray(
-        sphere.faces)
+    repo = dataclasses.replace(repos_all["obj000"], outline_vertices=np.asarray(sphere.vertices),
+                               outline_faces=np.asarray(sphere.faces))
     config = EstimateConfig()
     features = photo_features(model, images[0], K, (220, 140, 420, 340), config)
     pose = np.eye(4)
@@ -97,12 +96,11 @@ def main() -> None:
           f"{per * hypotheses:.1f} ms per object ({hypotheses} hypotheses)")
     mug = builtin_mesh("mug")
     for name, mesh in (("mug", mug), ("sphere", sphere)):
-        repo = dataclasses.replace(repos_all["obj000"], outline_vertices=np.asarray(mesh.vertices),
+        repo = dataclasses.replace(repo, outline_vertices=np.asarray(mesh.vertices),
                                    outline_faces=np.asarray(mesh.faces), size=1.0)
         row = []
         for label, cfg in (("search", EstimateConfig()),
-                           ("no search", EstimateConfig(search_candidates=0,
-                                                        view_candidates=False))):
+                           ("no search", EstimateConfig(search_candidates=0))):
             estimate_image(model, images[0], K, {"obj000": repo}, (220, 140, 420, 340), cfg)
             start = time.perf_counter()
             for image in images:

@@ -331,8 +331,7 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
         message = exc.args[0] if isinstance(exc, KeyError) else str(exc)
         raise click.ClickException(message) from None
     config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify,
-                            search_candidates=search_candidates,
-                            view_candidates=search_candidates > 0)
+                            search_candidates=search_candidates)
     records, failures = [], 0
     for path in _images(images):
         try:
@@ -406,8 +405,7 @@ def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir
         raise click.ClickException(f"{dataset_spec}: no annotated instances found")
     methods = methods or ("ours", "template", "random")
     config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify,
-                            search_candidates=search_candidates,
-                            view_candidates=search_candidates > 0)
+                            search_candidates=search_candidates)
     results = run_evaluation(instances, repos, model, tuple(methods), config,
                              progress=not ctx.obj["quiet"], modality=modality)
     summary = tables(results, group_by)

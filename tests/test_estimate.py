@@ -263,7 +263,7 @@ def test_the_pose_search_corrects_a_hypothesis_20_degrees_off(repo):
     hypotheses = [(np.arange(30), np.arange(30))]
     searched = solve_hypotheses(features, chair, hypotheses, K, EstimateConfig())
     plain = solve_hypotheses(features, chair, hypotheses, K,
-                             EstimateConfig(search_candidates=0, view_candidates=False))
+                             EstimateConfig(search_candidates=0))
     assert geodesic_distance(plain["cam_from_obj"][:3, :3], start[:3, :3]) < 1e-3
     assert plain["inliers"] == 30
     assert searched["ok"] and searched["fit"] > plain["fit"]

@@ -39,6 +39,17 @@ class ObjectRepository:
     size: float  # bounding-box diagonal, CAD units
     up_axis: str
 
+    def coarse_outline(self, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+        """The outline mesh coarsened to at most max_faces (geometry.silhouette.clustered_mesh)
+        for pose fits, computed once per object and kept: every photo asks for it again."""
+        from rgb2cad.geometry.silhouette import clustered_mesh
+
+        kept = self.__dict__.setdefault("_coarse_outlines", {})
+        if max_faces not in kept:
+            kept[max_faces] = clustered_mesh(self.outline_vertices, self.outline_faces,
+                                             max_faces)
+        return kept[max_faces]
+
 
 def write_object(path: Path, repo: ObjectRepository, file_attrs: dict) -> None:
     """Add or replace one object's group. The group is written under a temporary name and

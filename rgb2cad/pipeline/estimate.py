@@ -20,7 +20,7 @@ from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import project
 from rgb2cad.geometry.pnp import solve_pnp_ransac
 from rgb2cad.geometry.pose_search import local_search, place_on_mask
-from rgb2cad.geometry.silhouette import clustered_mesh, silhouette_cells, soft_iou
+from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
 from rgb2cad.geometry.viewpoint import angles_from_rotation, geodesic_distances
 from rgb2cad.model.augment import scale_crop_matrix, warp
 from rgb2cad.model.checkpoint import LoadedModel
@@ -52,10 +52,9 @@ class EstimateConfig:
     # (another object, a wrong view) USAC runs them all, so fewer keep 9 PnPs cheap.
     hypothesis_iterations: int = 300
     # With verify, a search for the best-fitting pose (beyond the paper): the repository
-    # views' rotations, placed on the keypoint map (view_candidates), join the PnP
-    # hypotheses, and the search_candidates best-fitting ones are refined by a local search
-    # of the fit (search_evaluations fits each; 0 candidates switch the search off).
-    view_candidates: bool = True
+    # views' rotations, placed on the keypoint map, join the PnP hypotheses, and the
+    # search_candidates best-fitting ones are refined by a local search of the fit
+    # (search_evaluations fits each; 0 switches the search, placements included, off).
     search_candidates: int = 3
     search_evaluations: int = 150
     # Fits use the outline mesh coarsened (vertex clustering) to at most this many faces: a
@@ -157,10 +156,10 @@ def match_object(features: PhotoFeatures, repo: ObjectRepository,
     repository views, most voted first, for the view hypotheses."""
     t0 = time.perf_counter()
     sim_all = features.descriptors @ repo.descriptors.T
+    views = voted_views(sim_all, repo.view) if sim_all.size else np.zeros(0, int)
     q, r, sim = match_descriptors(features.descriptors, repo.descriptors, repo.xyz, repo.size,
                                   config.ratio, repo_view=repo.view,
-                                  vote_views=config.vote_views, sim=sim_all)
-    views = voted_views(sim_all, repo.view) if sim_all.size else np.zeros(0, int)
+                                  vote_views=config.vote_views, sim=sim_all, view_order=views)
     return {"repo": repo, "q": q, "r": r, "score": float(sim.sum()), "views": views,
             "seconds_matching": time.perf_counter() - t0}
 
@@ -237,10 +236,12 @@ def model_centre(repo: ObjectRepository) -> np.ndarray:
     return (repo.outline_vertices.min(axis=0) + repo.outline_vertices.max(axis=0)) / 2
 
 
-def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository) -> list[np.ndarray]:
-    """The rotation of every repository view, placed on the photo's keypoint map
-    (pose_search.place_on_mask): pose candidates that need no matches."""
-    poses, centre = [], model_centre(repo)
+def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
+                      centre: np.ndarray) -> list[np.ndarray]:
+    """The rotation of every repository view, placed with the object point `centre` (3,) on
+    the photo's keypoint map (pose_search.place_on_mask): pose candidates that need no
+    matches."""
+    poses = []
     for view in repo.view_cam_from_obj:
         pose = place_on_mask(repo.outline_vertices, repo.outline_faces, view[:3, :3], centre,
                              features.K_crop, features.input_size, features.prob_map,
@@ -282,8 +283,7 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
     reason, inlier_pixels. A searched pose's inliers are those of all hypotheses' matches
     that it reprojects within the RANSAC threshold."""
     if len(repo.outline_faces) > config.fit_faces:
-        vertices, faces = clustered_mesh(repo.outline_vertices, repo.outline_faces,
-                                         config.fit_faces)
+        vertices, faces = repo.coarse_outline(config.fit_faces)
         repo = dataclasses.replace(repo, outline_vertices=vertices, outline_faces=faces)
     candidates, reasons = [], []
     for k, (q, r) in enumerate(hypotheses):
@@ -296,22 +296,22 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
             continue
         fit = pose_fit(features, repo, result.cam_from_obj) if config.verify else 1.0
         candidates.append(_Candidate(result.cam_from_obj, fit, q, result.inliers))
-    searching = (config.verify and features.prob_map is not None
-                 and len(repo.outline_faces) > 0)
-    if searching and config.view_candidates:
+    searching = (config.verify and config.search_candidates > 0
+                 and features.prob_map is not None and len(repo.outline_faces) > 0)
+    centre = model_centre(repo)
+    if searching:
         candidates += [_Candidate(p, pose_fit(features, repo, p))
-                       for p in placed_view_poses(features, repo)]
+                       for p in placed_view_poses(features, repo, centre)]
 
     def key(c: _Candidate):
         count = -1 if c.inliers is None else len(c.inliers)
         return (c.fit, count) if config.verify else (count,)
 
-    if searching and config.search_candidates > 0:
+    if searching:
         candidates.sort(key=key, reverse=True)
         for start in candidates[:config.search_candidates]:
             pose, fit, _ = local_search(lambda p: pose_fit(features, repo, p),
-                                        start.cam_from_obj, model_centre(repo),
-                                        config.search_evaluations)
+                                        start.cam_from_obj, centre, config.search_evaluations)
             candidates.append(_Candidate(pose, fit))
     if not candidates:
         return {"object_id": repo.object_id, "ok": False, "cam_from_obj": np.eye(4),

@@ -8,7 +8,7 @@ import numpy as np
 def match_descriptors(query: np.ndarray, repo: np.ndarray, repo_xyz: np.ndarray,
                       size: float, ratio: float = 1.0, separation: float = 0.1,
                       repo_view: np.ndarray | None = None, vote_views: int = 0,
-                      sim: np.ndarray | None = None):
+                      sim: np.ndarray | None = None, view_order: np.ndarray | None = None):
     """Nearest repository descriptor of each query descriptor.
 
     - View voting (vote_views > 0, needs repo_view): every query keypoint votes for the view
@@ -22,7 +22,7 @@ def match_descriptors(query: np.ndarray, repo: np.ndarray, repo_xyz: np.ndarray,
     Args:
         query: (Q, D) and repo: (M, D) unit descriptors; repo_xyz: (M, 3); size: object size;
         repo_view: (M,) view index of each repository keypoint; sim: (Q, M) query @ repo.T
-        when the caller has it already.
+        and view_order: voted_views(sim, repo_view), when the caller has them already.
     Returns:
         (query_index (K,), repo_index (K,), similarity (K,)) of the accepted matches.
     """
@@ -31,7 +31,8 @@ def match_descriptors(query: np.ndarray, repo: np.ndarray, repo_xyz: np.ndarray,
         return empty, empty, np.zeros(0)
     sim = query @ repo.T if sim is None else sim  # (Q, M) cosine similarity
     if vote_views > 0 and repo_view is not None:
-        keep_views = voted_views(sim, repo_view)[:vote_views]
+        order = voted_views(sim, repo_view) if view_order is None else view_order
+        keep_views = order[:vote_views]
         sim = np.where(np.isin(repo_view, keep_views)[None, :], sim, -np.inf)
     best = sim.argmax(axis=1)
     best_sim = sim[np.arange(len(query)), best]
