@@ -53,7 +53,14 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
 
 
 def _hypothesis_options(command):
-    """--view-hypotheses, --verify and --search-candidates, shared by estimate and evaluate."""
+    """--view-hypotheses, --verify, --search-candidates and --edge-candidates, shared by
+    estimate and evaluate."""
+    command = click.option(
+        "--edge-candidates", type=click.IntRange(min=0), default=12, show_default=True,
+        help="With the search, on colour photos: this many best-fitting distinct candidates "
+             "are searched again for the fit times the agreement of the model's visible "
+             "contour and crease edges with the photo's edges (20 scores each, then the 3 "
+             "best 40 more); 0 switches the edge search off.")(command)
     command = click.option(
         "--search-candidates", type=click.IntRange(min=0), default=3, show_default=True,
         help="With --verify: the repository views' rotations, placed on the keypoint map, join "
@@ -296,7 +303,7 @@ def _images(paths: tuple[Path, ...]) -> list[Path]:
 @click.pass_context
 def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_mm, sensor_mm,
              bbox, out_path, viz_dir, size, view_hypotheses, verify, search_candidates,
-             device) -> None:
+             edge_candidates, device) -> None:
     """Estimate the object's pose in photos (files or folders of images).
 
     Prints one JSON line per image: image, object_id, R (rows), t (CAD units), azimuth,
@@ -331,7 +338,8 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
         message = exc.args[0] if isinstance(exc, KeyError) else str(exc)
         raise click.ClickException(message) from None
     config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify,
-                            search_candidates=search_candidates)
+                            search_candidates=search_candidates,
+                            edge_candidates=edge_candidates)
     records, failures = [], 0
     for path in _images(images):
         try:
@@ -385,7 +393,8 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
 @click.option("--device", default="cpu", show_default=True)
 @click.pass_context
 def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir, group_by,
-             modality, size, view_hypotheses, verify, search_candidates, device) -> None:
+             modality, size, view_hypotheses, verify, search_candidates, edge_candidates,
+             device) -> None:
     """Evaluate on an annotated data set with the ground-truth boxes: the paper's Az., El.,
     Pl. accuracy at pi/6, Acc_pi/6 and MedErr per object and overall, for each method."""
     from rgb2cad.cache.repository import read_repository
@@ -405,7 +414,8 @@ def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir
         raise click.ClickException(f"{dataset_spec}: no annotated instances found")
     methods = methods or ("ours", "template", "random")
     config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify,
-                            search_candidates=search_candidates)
+                            search_candidates=search_candidates,
+                            edge_candidates=edge_candidates)
     results = run_evaluation(instances, repos, model, tuple(methods), config,
                              progress=not ctx.obj["quiet"], modality=modality)
     summary = tables(results, group_by)

@@ -50,6 +50,18 @@ class ObjectRepository:
                                              max_faces)
         return kept[max_faces]
 
+    def outline_edges(self, max_faces: int, occluder_faces: int):
+        """The edges (geometry.edges.mesh_edges) of the outline mesh coarsened to at most
+        max_faces, their visibility tested against one of occluder_faces; computed once per
+        object and kept."""
+        from rgb2cad.geometry.edges import mesh_edges
+
+        kept = self.__dict__.setdefault("_outline_edges", {})
+        if (max_faces, occluder_faces) not in kept:
+            kept[max_faces, occluder_faces] = mesh_edges(
+                *self.coarse_outline(max_faces), occluder=self.coarse_outline(occluder_faces))
+        return kept[max_faces, occluder_faces]
+
 
 def write_object(path: Path, repo: ObjectRepository, file_attrs: dict) -> None:
     """Add or replace one object's group. The group is written under a temporary name and

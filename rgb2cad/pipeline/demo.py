@@ -38,7 +38,7 @@ class DemoConfig:
     workers: int = 2
     min_steps: int = 20
     max_steps: int = 5000
-    reserve_s: float = 90.0  # kept for export, evaluation and the report
+    reserve_s: float = 180.0  # kept for export, evaluation (about 1 s an image) and the report
 
 
 def _step_seconds(cache: Path, work: Path, train_config) -> float:

@@ -18,6 +18,7 @@ import torch
 
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import project
+from rgb2cad.geometry.edges import EdgeField, edge_agreement, photo_edge_field
 from rgb2cad.geometry.pnp import solve_pnp_ransac
 from rgb2cad.geometry.pose_search import local_search, place_on_mask
 from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
@@ -60,6 +61,19 @@ class EstimateConfig:
     # Fits use the outline mesh coarsened (vertex clustering) to at most this many faces: a
     # silhouette on the 16 x 16 grid needs no more, and a search fits a pose some 500 times.
     fit_faces: int = 2000
+    # With the search on a colour photo, an edge search (beyond the paper): the edge_candidates
+    # best-fitting distinct candidates are searched again for fit x edge agreement (the
+    # model's visible contour and crease edges on the photo's edges, geometry.edges):
+    # edge_evaluations each with a broad edge tolerance, then the edge_keep best
+    # edge_refine_evaluations more with a sharp one. 0 candidates switches it off.
+    edge_candidates: int = 12
+    edge_evaluations: int = 20
+    edge_keep: int = 3
+    edge_refine_evaluations: int = 40
+    edge_tau_px: tuple[float, float] = (4.0, 2.0)  # tolerance of the broad and sharp stages
+    # Edges come from the outline mesh coarsened to at most this many faces (their
+    # visibility from the fit_faces one): a 30k-face scan costs 25 ms a score, 5k about 4.
+    edge_faces: int = 5000
 
 
 @dataclass
@@ -79,6 +93,7 @@ class PhotoFeatures:
     # (object id, view) -> (h * w, N_v) similarities of every cell to the view's keypoints,
     # filled by descriptor_fit as it needs them (a pose search asks for a few views often).
     view_similarity: dict = field(default_factory=dict)
+    edge_field: EdgeField | None = None  # the colour crop's edges (none for a depth map)
 
 
 class EstimateError(ValueError):
@@ -146,7 +161,8 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     return PhotoFeatures(uv, desc, prob[top].cpu().numpy(), global_desc,
                          stride / crop_from_image[0, 0], time.perf_counter() - start,
                          out["prob"][0].cpu().numpy(), crop_from_image @ K, config.size,
-                         out["desc"][0].permute(1, 2, 0).cpu().numpy())
+                         out["desc"][0].permute(1, 2, 0).cpu().numpy(),
+                         edge_field=None if is_depth else photo_edge_field(crop))
 
 
 def match_object(features: PhotoFeatures, repo: ObjectRepository,
@@ -251,6 +267,32 @@ def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
     return poses
 
 
+def edge_search(features: PhotoFeatures, repo: ObjectRepository, full_outline: ObjectRepository,
+                candidates: list, centre: np.ndarray, config: EstimateConfig) -> list:
+    """The edge stage of the pose search (EstimateConfig.edge_candidates): candidates (best
+    first) searched again for pose_fit x edge agreement; returns the refined ones, their fit
+    the sharp stage's score. `repo` holds the mesh for fits, `full_outline` the whole one."""
+    edges = full_outline.outline_edges(config.edge_faces, config.fit_faces)
+    tolerance = 0.03 * repo.size  # depth of a hidden edge behind the surface seen
+
+    def scorer(tau_px: float):
+        return lambda pose: (edge_agreement(features.edge_field, edges, features.K_crop, pose,
+                                            tolerance, tau_px)
+                             * pose_fit(features, repo, pose))
+
+    broad, sharp = scorer(config.edge_tau_px[0]), scorer(config.edge_tau_px[1])
+    pool = distinct_candidates(candidates, config.edge_candidates)
+    found = [local_search(broad, c.cam_from_obj, centre, config.edge_evaluations)[:2]
+             for c in pool]
+    found.sort(key=lambda pose_score: pose_score[1], reverse=True)
+    refined = []
+    for pose, _ in found[:config.edge_keep]:
+        pose, score, _ = local_search(sharp, pose, centre, config.edge_refine_evaluations,
+                                      angle=np.radians(5.0), shift=0.01)
+        refined.append(_Candidate(pose, score))
+    return refined
+
+
 @dataclass
 class _Candidate:
     cam_from_obj: np.ndarray  # (4, 4)
@@ -273,6 +315,24 @@ def _reprojection_inliers(features: PhotoFeatures, repo: ObjectRepository,
     return q, np.flatnonzero(error < config.threshold_cells * features.cell_px)
 
 
+def distinct_candidates(candidates: list, count: int, min_angle: float = np.radians(10.0),
+                        min_shift: float = 0.05) -> list:
+    """The first `count` of candidates (best first) that differ from every one kept before by
+    at least min_angle of rotation or min_shift x depth of translation."""
+    kept = []
+    for c in candidates:
+        if len(kept) == count:
+            break
+        pose = c.cam_from_obj
+        near = [k for k in kept
+                if geodesic_distances(pose[:3, :3], k.cam_from_obj[None, :3, :3])[0] < min_angle
+                and np.linalg.norm(pose[:3, 3] - k.cam_from_obj[:3, 3])
+                < min_shift * abs(pose[2, 3])]
+        if not near:
+            kept.append(c)
+    return kept
+
+
 def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
                      hypotheses: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray,
                      config: EstimateConfig) -> dict:
@@ -282,6 +342,7 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
     to the most inliers) as a dict with ok, cam_from_obj, inliers, matches, fit, score,
     reason, inlier_pixels. A searched pose's inliers are those of all hypotheses' matches
     that it reprojects within the RANSAC threshold."""
+    full_outline = repo
     if len(repo.outline_faces) > config.fit_faces:
         vertices, faces = repo.coarse_outline(config.fit_faces)
         repo = dataclasses.replace(repo, outline_vertices=vertices, outline_faces=faces)
@@ -313,6 +374,9 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
             pose, fit, _ = local_search(lambda p: pose_fit(features, repo, p),
                                         start.cam_from_obj, centre, config.search_evaluations)
             candidates.append(_Candidate(pose, fit))
+    if searching and features.edge_field is not None and config.edge_candidates > 0:
+        candidates.sort(key=key, reverse=True)
+        candidates = edge_search(features, repo, full_outline, candidates, centre, config)
     if not candidates:
         return {"object_id": repo.object_id, "ok": False, "cam_from_obj": np.eye(4),
                 "inliers": 0, "matches": int(len(hypotheses[0][0])) if hypotheses else 0,

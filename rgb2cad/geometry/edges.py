@@ -1,0 +1,159 @@
+"""Edges of a textureless model against the edges of a photo (beyond the paper).
+
+A CAD model shows in a photo mostly by its edges: the occluding contour and the creases
+between faces. At the right pose they lie on the photo's intensity edges with the same
+orientation, a sharp test of a pose where a silhouette on the 16 x 16 cell grid is blunt.
+
+    edges = mesh_edges(vertices, faces)                 # once per model
+    field = photo_edge_field(crop_rgb)                  # once per photo crop
+    score = edge_agreement(field, edges, K, cam_from_obj, depth_tolerance)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from rgb2cad.geometry.depth_raster import depth_map
+
+
+@dataclass(frozen=True)
+class MeshEdges:
+    """The edges of a mesh, each with the one or two faces it borders."""
+
+    ends: np.ndarray  # (E, 2, 3) end points, object frame
+    faces: np.ndarray  # (E, 2) adjacent faces; the second is -1 on an open border
+    crease: np.ndarray  # (E,) bool: its faces meet at more than the crease angle
+    normals: np.ndarray  # (F, 3) unit face normals, object frame (0 for degenerate faces)
+    centres: np.ndarray  # (F, 3) face centroids
+    vertices: np.ndarray  # (P', 3) the occluder mesh of the visibility raster
+    triangles: np.ndarray  # (F', 3)
+
+
+def mesh_edges(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 45.0,
+               occluder: tuple[np.ndarray, np.ndarray] | None = None) -> MeshEdges:
+    """The edges of a mesh (V, 3), (F, 3). Edges of more than two faces keep the first two.
+    `occluder` (vertices, faces), a coarser mesh of the same model, makes the visibility
+    raster cheaper; by default the mesh itself."""
+    vertices = np.asarray(vertices, float)
+    faces = np.asarray(faces, np.int64)
+    tri = vertices[faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-300), 0.0)
+    pairs = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)  # (3F, 2)
+    owner = np.repeat(np.arange(len(faces)), 3)
+    unique, inverse = np.unique(pairs, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    sorted_edge = inverse[order]
+    start = np.searchsorted(sorted_edge, np.arange(len(unique)))
+    count = np.bincount(inverse, minlength=len(unique))
+    first = owner[order[start]]
+    second = np.where(count > 1, owner[order[np.minimum(start + 1, len(order) - 1)]], -1)
+    adjacent = np.stack([first, second], axis=1)
+    cos_angle = np.einsum("ij,ij->i", normals[first], normals[np.maximum(second, 0)])
+    crease = (second >= 0) & (cos_angle < np.cos(np.radians(crease_deg)))
+    occluder_v, occluder_f = (vertices, faces) if occluder is None else occluder
+    return MeshEdges(vertices[unique], adjacent, crease, normals, tri.mean(axis=1),
+                     np.asarray(occluder_v, float), np.asarray(occluder_f, np.int64))
+
+
+@dataclass(frozen=True)
+class EdgeField:
+    """A photo's edges, for lookups: the distance to the nearest edge pixel and the unit
+    intensity gradient there."""
+
+    distance: np.ndarray  # (H, W) px
+    gradient: np.ndarray  # (H, W, 2) unit (gx, gy) of the nearest edge pixel
+
+
+def photo_edge_field(rgb: np.ndarray, low: float = 30.0, high: float = 90.0,
+                     blur_sigma: float = 1.0) -> EdgeField:
+    """Canny edges of an image (H, W, 3) uint8, as an EdgeField."""
+    gray = cv2.GaussianBlur(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), (0, 0), blur_sigma)
+    edge = cv2.Canny(gray, low, high) > 0
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+    norm = np.maximum(np.hypot(gx, gy), 1e-6)
+    unit = np.stack([gx / norm, gy / norm], axis=-1)
+    if not edge.any():
+        return EdgeField(np.full(edge.shape, np.inf, np.float32), np.zeros((*edge.shape, 2)))
+    distance, label = cv2.distanceTransformWithLabels((~edge).astype(np.uint8), cv2.DIST_L2, 5,
+                                                      labelType=cv2.DIST_LABEL_PIXEL)
+    ys, xs = np.nonzero(edge)
+    by_label = np.zeros((label.max() + 1, 2), np.float32)
+    by_label[label[ys, xs]] = unit[ys, xs]
+    return EdgeField(distance, by_label[label])
+
+
+def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray, size: int,
+                         depth_tolerance: float, step_px: float = 2.0,
+                         raster_scale: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Points along the model's visible contour and crease edges at a pose, in the image
+    (side `size` px, intrinsics K (3, 3)), every step_px.
+
+    An edge is drawn where it is a crease with a face towards the camera, or a contour (one
+    face towards the camera, the other away or missing). A point is visible unless a z-buffer
+    of side size / raster_scale holds something nearer than depth_tolerance (CAD units).
+    Returns (uv (S, 2) px, direction (S, 2) unit image direction of each point's edge).
+    """
+    R, t = cam_from_obj[:3, :3], cam_from_obj[:3, 3]
+    ends = edges.ends @ R.T + t  # (E, 2, 3)
+    if (ends[..., 2] <= 1e-9).any():
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    normals = edges.normals @ R.T
+    centres = edges.centres @ R.T + t
+    towards = np.einsum("ij,ij->i", normals, centres) < 0  # (F,)
+    first, second = edges.faces[:, 0], edges.faces[:, 1]
+    a = towards[first]
+    b = np.where(second >= 0, towards[np.maximum(second, 0)], False)
+    drawn = (edges.crease & (a | b)) | (a != b)
+    ends = ends[drawn]
+    uvw = ends @ K.T
+    uv = uvw[..., :2] / uvw[..., 2:]  # (E', 2, 2)
+    length = np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1)
+    counts = np.maximum(1, np.ceil(length / step_px).astype(np.int64))
+    edge = np.repeat(np.arange(len(counts)), counts)
+    along = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts) + 0.5) \
+        / counts[edge]
+    # Points are spaced evenly in 3D; the image spacing varies little across one edge.
+    points = ends[edge, 0] + along[:, None] * (ends[edge, 1] - ends[edge, 0])
+    samples = points @ K.T
+    uv_s = samples[:, :2] / samples[:, 2:]
+    direction = uv[edge, 1] - uv[edge, 0]
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
+    small = max(1, size // raster_scale)
+    scale = small / size
+    raster_from_image = np.array([[scale, 0, 0.5 * scale - 0.5], [0, scale, 0.5 * scale - 0.5],
+                                  [0, 0, 1]])
+    zbuf = depth_map(edges.vertices, edges.triangles, raster_from_image @ K, cam_from_obj,
+                     small, small)
+    cell = np.round((uv_s + 0.5) * scale - 0.5).astype(np.int64)
+    inside = (cell >= 0).all(axis=1) & (cell < small).all(axis=1)
+    z_there = np.zeros(len(uv_s))
+    z_there[inside] = zbuf[cell[inside, 1], cell[inside, 0]]
+    visible = inside & ((z_there == 0) | (points[:, 2] <= z_there + depth_tolerance))
+    return uv_s[visible], direction[visible]
+
+
+def edge_agreement(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray,
+                   depth_tolerance: float, tau_px: float = 2.0) -> float:
+    """Mean over the model's visible edge points at a pose (visible_edge_samples) of
+    exp(-d^2 / 2 tau^2) x |cos| of the angle between the edge's normal and the photo's
+    gradient at the nearest photo edge (d px away); 0 with no visible edge. In [0, 1]."""
+    size = field.distance.shape[0]
+    uv, direction = visible_edge_samples(edges, K, cam_from_obj, size, depth_tolerance)
+    if len(uv) == 0:
+        return 0.0
+    pixel = np.round(uv).astype(np.int64)
+    inside = (pixel >= 0).all(axis=1) & (pixel[:, 0] < field.distance.shape[1]) \
+        & (pixel[:, 1] < field.distance.shape[0])
+    px, py = pixel[inside, 0], pixel[inside, 1]
+    d = field.distance[py, px]
+    g = field.gradient[py, px]
+    normal = np.stack([-direction[inside, 1], direction[inside, 0]], axis=1)
+    agree = np.exp(-0.5 * (d / tau_px) ** 2) * np.abs((g * normal).sum(axis=1))
+    return float(agree.sum() / len(uv))

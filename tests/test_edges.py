@@ -1,0 +1,78 @@
+"""Model edges against photo edges, on a cube with known answers."""
+
+import cv2
+import numpy as np
+import trimesh
+
+from rgb2cad.geometry.edges import (
+    edge_agreement,
+    mesh_edges,
+    photo_edge_field,
+    visible_edge_samples,
+)
+
+K = np.array([[200.0, 0, 63.5], [0, 200.0, 63.5], [0, 0, 1]])
+
+
+def _cube():
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    return np.asarray(box.vertices), np.asarray(box.faces)
+
+
+def _pose(z: float, x: float = 0.0) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, 3] = (x, 0.0, z)
+    return pose
+
+
+def test_a_cube_has_12_creases_among_its_18_edges():
+    edges = mesh_edges(*_cube())
+    assert len(edges.ends) == 18 and edges.crease.sum() == 12
+    assert (edges.faces >= 0).all()
+
+
+def test_seen_head_on_only_the_front_square_is_drawn():
+    # Front face at z = 4.5, half side 0.5: u, v = 63.5 +- 200 x 0.5 / 4.5 = 63.5 +- 22.2.
+    edges = mesh_edges(*_cube())
+    uv, direction = visible_edge_samples(edges, K, _pose(5.0), 128, 0.05)
+    assert len(uv) > 80  # 4 sides of 44 px, a point every 2 px
+    half = 200 * 0.5 / 4.5
+    off = np.abs(uv - 63.5)
+    on_square = np.isclose(off.max(axis=1), half, atol=1e-6) & (off.min(axis=1) <= half + 1e-6)
+    assert on_square.all()
+    # Directions run along the square's sides: axis-aligned.
+    assert np.allclose(np.abs(direction).max(axis=1), 1.0)
+
+
+def _photo_of(vertices, faces, pose) -> np.ndarray:
+    """A flat-shaded picture (128, 128, 3) of the model at a pose: each face a grey by its
+    normal, drawn far to near on a dark background."""
+    image = np.full((128, 128, 3), 20, np.uint8)
+    points = vertices @ pose[:3, :3].T + pose[:3, 3]
+    uv = points @ K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    normals = np.cross(points[faces[:, 1]] - points[faces[:, 0]],
+                       points[faces[:, 2]] - points[faces[:, 0]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    for i in np.argsort(-points[faces].mean(axis=1)[:, 2]):
+        if normals[i] @ points[faces[i]].mean(axis=0) >= 0:
+            continue
+        grey = int(60 + 190 * abs(normals[i] @ np.array([0.3, -0.5, -0.8]) / 1.0))
+        cv2.fillConvexPoly(image, np.round(uv[faces[i]] * 16).astype(np.int32),
+                           (grey, grey, grey), shift=4)
+    return image
+
+
+def test_the_true_pose_agrees_and_a_shifted_one_does_not():
+    vertices, faces = _cube()
+    true = _pose(4.0) @ np.block([[trimesh.transformations.rotation_matrix(
+        0.5, (1, 1, 0))[:3, :3], np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])
+    field = photo_edge_field(_photo_of(vertices, faces, true))
+    edges = mesh_edges(vertices, faces)
+    at_truth = edge_agreement(field, edges, K, true, 0.05)
+    shifted = true.copy()
+    shifted[:2, 3] += 0.15  # 7.5 px right and down: no edge keeps its place
+    assert at_truth > 0.7
+    assert edge_agreement(field, edges, K, shifted, 0.05) < 0.5 * at_truth
+    blank = photo_edge_field(np.zeros((128, 128, 3), np.uint8))
+    assert edge_agreement(blank, edges, K, true, 0.05) == 0.0
