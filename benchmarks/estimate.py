@@ -11,8 +11,9 @@ Random descriptors make every PnP fail fast, so no hypothesis reaches verificati
 repositories have no outline mesh, so there is no pose search. The last lines time those
 steps: the silhouette of a 20480-face mesh against the keypoint map, for each of the
 1 + view_hypotheses hypotheses of an object; then one object's whole estimate with an outline
-mesh (the built-in mug, 1152 faces, and the 20480-face sphere), with the pose search
-(the default) and without it (--search-candidates 0), measured side by side.
+mesh (the built-in mug, 1152 faces, and the 20480-face sphere), with the pose search and
+its edge search (the default), the search without the edge search (--edge-candidates 0) and
+no search (--search-candidates 0), measured side by side.
 """
 
 from __future__ import annotations
@@ -99,7 +100,8 @@ def main() -> None:
         repo = dataclasses.replace(repo, outline_vertices=np.asarray(mesh.vertices),
                                    outline_faces=np.asarray(mesh.faces), size=1.0)
         row = []
-        for label, cfg in (("search", EstimateConfig()),
+        for label, cfg in (("search with edges", EstimateConfig()),
+                           ("without edges", EstimateConfig(edge_candidates=0)),
                            ("no search", EstimateConfig(search_candidates=0))):
             estimate_image(model, images[0], K, {"obj000": repo}, (220, 140, 420, 340), cfg)
             start = time.perf_counter()

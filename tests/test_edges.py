@@ -5,11 +5,13 @@ import numpy as np
 import trimesh
 
 from rgb2cad.geometry.edges import (
+    align_edges,
     edge_agreement,
     mesh_edges,
     photo_edge_field,
     visible_edge_samples,
 )
+from rgb2cad.geometry.viewpoint import geodesic_distances
 
 K = np.array([[200.0, 0, 63.5], [0, 200.0, 63.5], [0, 0, 1]])
 
@@ -76,3 +78,22 @@ def test_the_true_pose_agrees_and_a_shifted_one_does_not():
     assert edge_agreement(field, edges, K, shifted, 0.05) < 0.5 * at_truth
     blank = photo_edge_field(np.zeros((128, 128, 3), np.uint8))
     assert edge_agreement(blank, edges, K, true, 0.05) == 0.0
+
+
+def test_edge_icp_brings_a_pose_off_by_7_degrees_and_8_px_back():
+    vertices, faces = _cube()
+    true = _pose(4.0)
+    true[:3, :3] = trimesh.transformations.rotation_matrix(0.5, (1, 1, 0))[:3, :3]
+    field = photo_edge_field(_photo_of(vertices, faces, true))
+    edges = mesh_edges(vertices, faces)
+    start = true.copy()
+    start[:3, :3] = trimesh.transformations.rotation_matrix(0.12, (0, 1, 0.3))[:3, :3] \
+        @ true[:3, :3]
+    start[:2, 3] += 0.08
+    aligned = align_edges(field, edges, K, start, 0.05, iterations=10)
+    before = geodesic_distances(true[:3, :3], start[None, :3, :3])[0]
+    after = geodesic_distances(true[:3, :3], aligned[None, :3, :3])[0]
+    assert np.degrees(before) > 6.5 and np.degrees(after) < 0.6 * np.degrees(before)
+    assert np.abs(aligned[:2, 3] - true[:2, 3]).max() < 0.02  # under 1 px across the view
+    assert edge_agreement(field, edges, K, aligned, 0.05) > 0.9 * edge_agreement(
+        field, edges, K, true, 0.05)

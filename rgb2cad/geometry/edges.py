@@ -68,6 +68,7 @@ class EdgeField:
 
     distance: np.ndarray  # (H, W) px
     gradient: np.ndarray  # (H, W, 2) unit (gx, gy) of the nearest edge pixel
+    nearest: np.ndarray  # (H, W, 2) (u, v) of the nearest edge pixel
 
 
 def photo_edge_field(rgb: np.ndarray, low: float = 30.0, high: float = 90.0,
@@ -80,30 +81,34 @@ def photo_edge_field(rgb: np.ndarray, low: float = 30.0, high: float = 90.0,
     norm = np.maximum(np.hypot(gx, gy), 1e-6)
     unit = np.stack([gx / norm, gy / norm], axis=-1)
     if not edge.any():
-        return EdgeField(np.full(edge.shape, np.inf, np.float32), np.zeros((*edge.shape, 2)))
+        return EdgeField(np.full(edge.shape, np.inf, np.float32), np.zeros((*edge.shape, 2)),
+                         np.zeros((*edge.shape, 2)))
     distance, label = cv2.distanceTransformWithLabels((~edge).astype(np.uint8), cv2.DIST_L2, 5,
                                                       labelType=cv2.DIST_LABEL_PIXEL)
     ys, xs = np.nonzero(edge)
     by_label = np.zeros((label.max() + 1, 2), np.float32)
     by_label[label[ys, xs]] = unit[ys, xs]
-    return EdgeField(distance, by_label[label])
+    where = np.zeros((label.max() + 1, 2), np.float32)
+    where[label[ys, xs]] = np.stack([xs, ys], axis=1)
+    return EdgeField(distance, by_label[label], where[label])
 
 
 def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray, size: int,
                          depth_tolerance: float, step_px: float = 2.0,
-                         raster_scale: int = 4) -> tuple[np.ndarray, np.ndarray]:
+                         raster_scale: int = 4, with_points: bool = False):
     """Points along the model's visible contour and crease edges at a pose, in the image
     (side `size` px, intrinsics K (3, 3)), every step_px.
 
     An edge is drawn where it is a crease with a face towards the camera, or a contour (one
     face towards the camera, the other away or missing). A point is visible unless a z-buffer
     of side size / raster_scale holds something nearer than depth_tolerance (CAD units).
-    Returns (uv (S, 2) px, direction (S, 2) unit image direction of each point's edge).
+    Returns (uv (S, 2) px, direction (S, 2) unit image direction of each point's edge), and
+    with_points their camera-frame points (S, 3) too.
     """
     R, t = cam_from_obj[:3, :3], cam_from_obj[:3, 3]
     ends = edges.ends @ R.T + t  # (E, 2, 3)
     if (ends[..., 2] <= 1e-9).any():
-        return np.zeros((0, 2)), np.zeros((0, 2))
+        return (np.zeros((0, 2)), np.zeros((0, 2))) + ((np.zeros((0, 3)),) if with_points else ())
     normals = edges.normals @ R.T
     centres = edges.centres @ R.T + t
     towards = np.einsum("ij,ij->i", normals, centres) < 0  # (F,)
@@ -136,6 +141,8 @@ def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarr
     z_there = np.zeros(len(uv_s))
     z_there[inside] = zbuf[cell[inside, 1], cell[inside, 0]]
     visible = inside & ((z_there == 0) | (points[:, 2] <= z_there + depth_tolerance))
+    if with_points:
+        return uv_s[visible], direction[visible], points[visible]
     return uv_s[visible], direction[visible]
 
 
@@ -157,3 +164,44 @@ def edge_agreement(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_o
     normal = np.stack([-direction[inside, 1], direction[inside, 0]], axis=1)
     agree = np.exp(-0.5 * (d / tau_px) ** 2) * np.abs((g * normal).sum(axis=1))
     return float(agree.sum() / len(uv))
+
+
+def align_edges(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray,
+                depth_tolerance: float, iterations: int = 8, start_px: float = 12.0,
+                end_px: float = 3.0, min_cos: float = 0.7) -> np.ndarray:
+    """Edge ICP: the pose (4, 4) moved so that the model's visible edge points land on the
+    photo's edges. Each iteration pairs every point with the nearest photo edge pixel within
+    a radius (start_px shrinking to end_px) whose gradient is within acos(min_cos) of the
+    edge's normal, moves it along that normal onto the photo edge's line (no sliding along
+    the edge), and refines the pose on those pairs (Levenberg-Marquardt); with fewer than 6
+    pairs it stops."""
+    size = field.distance.shape[0]
+    pose = cam_from_obj.copy()
+    for k in range(iterations):
+        radius = start_px * (end_px / start_px) ** (k / max(iterations - 1, 1))
+        uv, direction, points = visible_edge_samples(edges, K, pose, size, depth_tolerance,
+                                                     with_points=True)
+        pixel = np.round(uv).astype(np.int64)
+        inside = (pixel >= 0).all(axis=1) & (pixel < size).all(axis=1)
+        uv, direction, points, pixel = uv[inside], direction[inside], points[inside], \
+            pixel[inside]
+        normal = np.stack([-direction[:, 1], direction[:, 0]], axis=1)
+        d = field.distance[pixel[:, 1], pixel[:, 0]]
+        g = field.gradient[pixel[:, 1], pixel[:, 0]]
+        near = field.nearest[pixel[:, 1], pixel[:, 0]]
+        keep = (d <= radius) & (np.abs((g * normal).sum(axis=1)) >= min_cos)
+        if keep.sum() < 6:
+            break
+        offset = ((near[keep] - uv[keep]) * normal[keep]).sum(axis=1, keepdims=True)
+        target = uv[keep] + offset * normal[keep]
+        obj = (points[keep] - pose[:3, 3]) @ pose[:3, :3]  # camera -> object frame
+        rvec = cv2.Rodrigues(pose[:3, :3])[0]
+        tvec = pose[:3, 3].reshape(3, 1).copy()
+        rvec, tvec = cv2.solvePnPRefineLM(obj.astype(np.float64), target.astype(np.float64),
+                                          K.astype(np.float64), None, rvec, tvec)
+        new = np.eye(4)
+        new[:3, :3], new[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+        if not np.isfinite(new).all() or new[2, 3] <= 0:
+            break
+        pose = new
+    return pose

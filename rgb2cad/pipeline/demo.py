@@ -98,13 +98,13 @@ def run_demo(out_dir: Path, config: DemoConfig = DemoConfig(), progress: bool = 
     else:
         budget = config.minutes * 60 - (time.perf_counter() - start) - config.reserve_s
         per_step = _step_seconds(out_dir / "cache", out_dir, train_config)
-        # Measured on the 2-core machine: a step of the depth phase costs about 0.9 of a joint
+        # Measured on the 2-core machine: a step of the depth phase costs about 0.7 of a joint
         # step (two branches learn), a step of the transfer phase about 0.46 (one learns).
         depth, transfer, joint = (p / sum(train_config.phases) for p in train_config.phases)
-        mean_step = per_step * (0.9 * depth + 0.46 * transfer + joint)
-        # A small margin: the time limit below stops a slower run anyway, at the cost of the
-        # end of the last phase.
-        steps = int(min(config.max_steps, max(config.min_steps, budget / (1.1 * mean_step))))
+        mean_step = per_step * (0.7 * depth + 0.46 * transfer + joint)
+        # No margin: the probe's joint steps run some 10% slower than the run's, and the time
+        # limit below stops a slower run anyway, at the cost of the end of the last phase.
+        steps = int(min(config.max_steps, max(config.min_steps, budget / mean_step)))
         echo(f"[2/5] training {steps} steps (about {mean_step:.2f} s/step, {budget / 60:.1f} min "
              "left for training)")
         shutil.rmtree(run, ignore_errors=True)

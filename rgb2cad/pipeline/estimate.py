@@ -18,7 +18,7 @@ import torch
 
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import project
-from rgb2cad.geometry.edges import EdgeField, edge_agreement, photo_edge_field
+from rgb2cad.geometry.edges import EdgeField, align_edges, edge_agreement, photo_edge_field
 from rgb2cad.geometry.pnp import solve_pnp_ransac
 from rgb2cad.geometry.pose_search import local_search, place_on_mask
 from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
@@ -74,6 +74,9 @@ class EstimateConfig:
     # Edges come from the outline mesh coarsened to at most this many faces (their
     # visibility from the fit_faces one): a 30k-face scan costs 25 ms a score, 5k about 4.
     edge_faces: int = 5000
+    # Each candidate also starts the edge search aligned by this many iterations of edge ICP
+    # (geometry.edges.align_edges), which moves all six degrees of freedom at once.
+    edge_icp: int = 8
 
 
 @dataclass
@@ -282,8 +285,12 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, full_outline: O
 
     broad, sharp = scorer(config.edge_tau_px[0]), scorer(config.edge_tau_px[1])
     pool = distinct_candidates(candidates, config.edge_candidates)
-    found = [local_search(broad, c.cam_from_obj, centre, config.edge_evaluations)[:2]
-             for c in pool]
+    starts = [c.cam_from_obj for c in pool]
+    if config.edge_icp > 0:
+        aligned = [align_edges(features.edge_field, edges, features.K_crop, p, tolerance,
+                               config.edge_icp) for p in starts]
+        starts = starts + aligned
+    found = [local_search(broad, p, centre, config.edge_evaluations)[:2] for p in starts]
     found.sort(key=lambda pose_score: pose_score[1], reverse=True)
     refined = []
     for pose, _ in found[:config.edge_keep]:
