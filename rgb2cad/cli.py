@@ -58,7 +58,7 @@ def _hypothesis_options(command):
     command = click.option(
         "--edge-candidates", type=click.IntRange(min=0), default=12, show_default=True,
         help="With the search, on colour photos: this many best-fitting distinct candidates, "
-             "as they are and aligned by edge ICP, are searched again for the fit times the "
+             "aligned by edge ICP, are searched again for the fit times the "
              "agreement of the model's visible contour and crease edges with the photo's "
              "edges (20 scores each, then the 3 best 40 more); 0 switches the edge search "
              "off.")(command)

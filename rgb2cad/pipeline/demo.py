@@ -38,7 +38,9 @@ class DemoConfig:
     workers: int = 2
     min_steps: int = 20
     max_steps: int = 5000
-    reserve_s: float = 180.0  # kept for export, evaluation (about 1 s an image) and the report
+    # Kept for export, evaluation (about 1.4 s an image: the edge search) and the report;
+    # measured 172 s for the 108 held-out views, and a margin.
+    reserve_s: float = 210.0
 
 
 def _step_seconds(cache: Path, work: Path, train_config) -> float:
@@ -96,8 +98,9 @@ def run_demo(out_dir: Path, config: DemoConfig = DemoConfig(), progress: bool = 
     if reuse:
         echo(f"[2/5] reusing the trained model in {run}")
     else:
-        budget = config.minutes * 60 - (time.perf_counter() - start) - config.reserve_s
         per_step = _step_seconds(out_dir / "cache", out_dir, train_config)
+        # After the probe, which takes its own time from the budget.
+        budget = config.minutes * 60 - (time.perf_counter() - start) - config.reserve_s
         # Measured on the 2-core machine: a step of the depth phase costs about 0.7 of a joint
         # step (two branches learn), a step of the transfer phase about 0.46 (one learns).
         depth, transfer, joint = (p / sum(train_config.phases) for p in train_config.phases)

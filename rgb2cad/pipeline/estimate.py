@@ -74,7 +74,7 @@ class EstimateConfig:
     # Edges come from the outline mesh coarsened to at most this many faces (their
     # visibility from the fit_faces one): a 30k-face scan costs 25 ms a score, 5k about 4.
     edge_faces: int = 5000
-    # Each candidate also starts the edge search aligned by this many iterations of edge ICP
+    # Each candidate starts the edge search aligned by this many iterations of edge ICP
     # (geometry.edges.align_edges), which moves all six degrees of freedom at once.
     edge_icp: int = 8
 
@@ -287,9 +287,8 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, full_outline: O
     pool = distinct_candidates(candidates, config.edge_candidates)
     starts = [c.cam_from_obj for c in pool]
     if config.edge_icp > 0:
-        aligned = [align_edges(features.edge_field, edges, features.K_crop, p, tolerance,
-                               config.edge_icp) for p in starts]
-        starts = starts + aligned
+        starts = [align_edges(features.edge_field, edges, features.K_crop, p, tolerance,
+                              config.edge_icp) for p in starts]
     found = [local_search(broad, p, centre, config.edge_evaluations)[:2] for p in starts]
     found.sort(key=lambda pose_score: pose_score[1], reverse=True)
     refined = []
