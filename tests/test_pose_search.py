@@ -76,3 +76,19 @@ def test_placement_on_the_silhouette_of_the_true_pose_finds_its_translation():
     assert np.linalg.norm(pose[:3, 3] - true_pose[:3, 3]) < 0.05 * np.linalg.norm(true_pose[:3, 3])
     assert place_on_mask(vertices, faces, true_pose[:3, :3], centre, K, 256,
                          np.zeros((16, 16)), 10.0) is None
+
+
+def test_distinct_candidates_skip_near_copies_and_keep_the_order():
+    from rgb2cad.pipeline.estimate import _Candidate, distinct_candidates
+
+    def posed(deg: float, x: float = 0.0) -> _Candidate:
+        pose = np.eye(4)
+        pose[:3, :3] = cv2.Rodrigues(np.array([0.0, np.radians(deg), 0.0]))[0]
+        pose[:3, 3] = (x, 0.0, 2.0)
+        return _Candidate(pose, 1.0)
+
+    # 5 degrees from the first is a copy; 15 degrees, or 0.2 (10% of the depth) across, is not.
+    cands = [posed(0), posed(5), posed(15), posed(0, x=0.2), posed(30)]
+    kept = distinct_candidates(cands, 3)
+    assert [next(i for i, c in enumerate(cands) if c is k) for k in kept] == [0, 2, 3]
+    assert len(distinct_candidates(cands, 10)) == 4

@@ -344,10 +344,12 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
                      config: EstimateConfig) -> dict:
     """RANSAC + PnP on each (query, repository) hypothesis (the first with `iterations`, the
     others with `hypothesis_iterations`); with verify, the pose search (EstimateConfig) adds
-    its candidates. The winner (with verify the best pose_fit, else the most inliers; ties go
-    to the most inliers) as a dict with ok, cam_from_obj, inliers, matches, fit, score,
-    reason, inlier_pixels. A searched pose's inliers are those of all hypotheses' matches
-    that it reprojects within the RANSAC threshold."""
+    its candidates, and on a colour photo the edge search (edge_search) replaces them by its
+    refined ones. The winner (with verify the best fit: pose_fit, times the edge agreement
+    after the edge search; else the most inliers; ties go to the most inliers) as a dict with
+    ok, cam_from_obj, inliers, matches, fit, score, reason, inlier_pixels. A searched pose's
+    inliers are those of all hypotheses' matches that it reprojects within the RANSAC
+    threshold."""
     full_outline = repo
     if len(repo.outline_faces) > config.fit_faces:
         vertices, faces = repo.coarse_outline(config.fit_faces)
