@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from rgb2cad.geometry.depth_raster import depth_and_faces, depth_map
+from rgb2cad.geometry.depth_raster import depth_map
 
 K = np.array([[100.0, 0, 50.0], [0, 100.0, 50.0], [0, 0, 1]])
 
@@ -38,10 +38,10 @@ def test_the_nearer_surface_hides_the_farther_one():
     far_v, far_f = _square(0.3, 2.0)
     v = np.concatenate([far_v, near_v])
     f = np.concatenate([far_f, near_f + 4])
-    depth, seen = depth_and_faces(v, f, K, np.eye(4), 101, 101)
-    assert depth[50, 50] == 1.0 and seen[50, 50] in (2, 3)
-    assert depth[50, 38] == 2.0 and seen[50, 38] in (0, 1)  # 50 +- 15 is the far one
-    assert seen[0, 0] == -1 and depth[0, 0] == 0.0
+    depth = depth_map(v, f, K, np.eye(4), 101, 101)
+    assert depth[50, 50] == 1.0
+    assert depth[50, 38] == 2.0  # 50 +- 15 is the far one
+    assert depth[0, 0] == 0.0
 
 
 def test_behind_the_camera_or_no_mesh_is_empty():

@@ -8,16 +8,7 @@ import numpy as np
 
 def depth_map(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, cam_from_obj: np.ndarray,
               height: int, width: int) -> np.ndarray:
-    """Z-depth (H, W) of a mesh (V, 3), (F, 3) at a pose, 0 where it is not seen
-    (depth_and_faces without the faces)."""
-    return depth_and_faces(vertices, faces, K, cam_from_obj, height, width)[0]
-
-
-def depth_and_faces(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
-                    cam_from_obj: np.ndarray, height: int, width: int
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Z-depth (H, W) of a mesh (V, 3), (F, 3) at a pose, 0 where it is not seen, and the
-    index (H, W) of the face seen at each pixel, -1 where none is.
+    """Z-depth (H, W) of a mesh (V, 3), (F, 3) at a pose, 0 where it is not seen.
 
     A pixel (u, v) is sampled at its centre, the integer coordinates (OpenCV's convention);
     it is covered where its centre lies inside a triangle (edges included), and takes the
@@ -26,14 +17,12 @@ def depth_and_faces(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     and the translation.
     """
     depth = np.zeros((height, width))
-    seen = np.full((height, width), -1, np.int64)
     if len(faces) == 0:
-        return depth, seen
+        return depth
     points = vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
     tri_points = points[faces]  # (F, 3, 3)
     front = (tri_points[:, :, 2] > 1e-9).all(axis=1)
     tri_points = tri_points[front]
-    face_index = np.flatnonzero(front)
     uvw = tri_points @ K.T
     uv = uvw[..., :2] / uvw[..., 2:]  # (F, 3, 2)
     inv_z = 1.0 / tri_points[..., 2]  # (F, 3)
@@ -45,10 +34,9 @@ def depth_and_faces(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     hi = np.minimum(hi, [width - 1, height - 1])
     keep = (np.abs(area) > 1e-12) & (hi >= lo).all(axis=1)
     if not keep.any():
-        return depth, seen
+        return depth
     a, b, c, area, inv_z, lo, hi = a[keep], b[keep], c[keep], area[keep], inv_z[keep], \
         lo[keep], hi[keep]
-    face_index = face_index[keep]
     # Every pixel of every triangle's bounding box, as (triangle, u, v) rows.
     box_w, box_h = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
     counts = box_w * box_h
@@ -68,9 +56,8 @@ def depth_and_faces(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     pixel = v * width + u
     # The nearest sample of each pixel: sort by pixel, then by depth, keep each pixel's first.
     order = np.lexsort((z, pixel))
-    pixel, z, tri = pixel[order], z[order], tri[order]
+    pixel, z = pixel[order], z[order]
     first = np.ones(len(pixel), bool)
     first[1:] = pixel[1:] != pixel[:-1]
     depth.reshape(-1)[pixel[first]] = z[first]
-    seen.reshape(-1)[pixel[first]] = face_index[tri[first]]
-    return depth, seen
+    return depth

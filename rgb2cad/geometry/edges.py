@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from rgb2cad.geometry.depth_raster import depth_map
+from rgb2cad.model.augment import scale_crop_matrix
 
 
 @dataclass(frozen=True)
@@ -131,12 +132,11 @@ def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarr
     direction = uv[edge, 1] - uv[edge, 0]
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
     small = max(1, size // raster_scale)
-    scale = small / size
-    raster_from_image = np.array([[scale, 0, 0.5 * scale - 0.5], [0, scale, 0.5 * scale - 0.5],
-                                  [0, 0, 1]])
+    raster_from_image = scale_crop_matrix(0.0, 0.0, size, small)
     zbuf = depth_map(edges.vertices, edges.triangles, raster_from_image @ K, cam_from_obj,
                      small, small)
-    cell = np.round((uv_s + 0.5) * scale - 0.5).astype(np.int64)
+    cell = np.round(uv_s @ raster_from_image[:2, :2].T + raster_from_image[:2, 2]).astype(
+        np.int64)
     inside = (cell >= 0).all(axis=1) & (cell < small).all(axis=1)
     z_there = np.zeros(len(uv_s))
     z_there[inside] = zbuf[cell[inside, 1], cell[inside, 0]]
@@ -155,15 +155,25 @@ def edge_agreement(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_o
     uv, direction = visible_edge_samples(edges, K, cam_from_obj, size, depth_tolerance)
     if len(uv) == 0:
         return 0.0
-    pixel = np.round(uv).astype(np.int64)
-    inside = (pixel >= 0).all(axis=1) & (pixel[:, 0] < field.distance.shape[1]) \
-        & (pixel[:, 1] < field.distance.shape[0])
-    px, py = pixel[inside, 0], pixel[inside, 1]
-    d = field.distance[py, px]
-    g = field.gradient[py, px]
-    normal = np.stack([-direction[inside, 1], direction[inside, 0]], axis=1)
+    inside, d, g, _ = _field_at(field, uv)
+    normal = _normals(direction[inside])
     agree = np.exp(-0.5 * (d / tau_px) ** 2) * np.abs((g * normal).sum(axis=1))
     return float(agree.sum() / len(uv))
+
+
+def _field_at(field: EdgeField, uv: np.ndarray):
+    """Which points uv (S, 2) fall on the field's pixels, and there the distance (S',), the
+    gradient (S', 2) and the nearest edge pixel (S', 2)."""
+    pixel = np.round(uv).astype(np.int64)
+    h, w = field.distance.shape
+    inside = (pixel >= 0).all(axis=1) & (pixel[:, 0] < w) & (pixel[:, 1] < h)
+    px, py = pixel[inside, 0], pixel[inside, 1]
+    return inside, field.distance[py, px], field.gradient[py, px], field.nearest[py, px]
+
+
+def _normals(direction: np.ndarray) -> np.ndarray:
+    """Unit image normals (S, 2) of unit edge directions (S, 2)."""
+    return np.stack([-direction[:, 1], direction[:, 0]], axis=1)
 
 
 def align_edges(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray,
@@ -181,14 +191,8 @@ def align_edges(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj:
         radius = start_px * (end_px / start_px) ** (k / max(iterations - 1, 1))
         uv, direction, points = visible_edge_samples(edges, K, pose, size, depth_tolerance,
                                                      with_points=True)
-        pixel = np.round(uv).astype(np.int64)
-        inside = (pixel >= 0).all(axis=1) & (pixel < size).all(axis=1)
-        uv, direction, points, pixel = uv[inside], direction[inside], points[inside], \
-            pixel[inside]
-        normal = np.stack([-direction[:, 1], direction[:, 0]], axis=1)
-        d = field.distance[pixel[:, 1], pixel[:, 0]]
-        g = field.gradient[pixel[:, 1], pixel[:, 0]]
-        near = field.nearest[pixel[:, 1], pixel[:, 0]]
+        inside, d, g, near = _field_at(field, uv)
+        uv, points, normal = uv[inside], points[inside], _normals(direction[inside])
         keep = (d <= radius) & (np.abs((g * normal).sum(axis=1)) >= min_cos)
         if keep.sum() < 6:
             break

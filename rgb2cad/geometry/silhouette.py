@@ -6,6 +6,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from rgb2cad.model.augment import scale_crop_matrix
+
 _SUBPIXEL_BITS = 4  # cv2.fillPoly's fixed-point shift
 
 
@@ -62,10 +64,7 @@ def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     if ((vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3])[:, 2] <= 0).any():
         return np.zeros((cells, cells))
     side = cells * supersample
-    # Pixel u of the image is at (u + 0.5) * scale - 0.5 of the raster (both centre-based).
-    scale = side / image_size
-    raster_from_image = np.array([[scale, 0, 0.5 * scale - 0.5], [0, scale, 0.5 * scale - 0.5],
-                                  [0, 0, 1]])
+    raster_from_image = scale_crop_matrix(0.0, 0.0, image_size, side)
     raster = silhouette_mask(vertices, faces, raster_from_image @ K, cam_from_obj, side, side,
                              point_area=1.0)
     return raster.reshape(cells, supersample, cells, supersample).mean(axis=(1, 3))

@@ -38,8 +38,8 @@ class DemoConfig:
     workers: int = 2
     min_steps: int = 20
     max_steps: int = 5000
-    # Kept for export, evaluation (about 1.4 s an image: the edge search) and the report;
-    # measured 172 s for the 108 held-out views, and a margin.
+    # Kept for export, evaluation (about 1 s an image: the edge search) and the report;
+    # measured 124-172 s for the 108 held-out views, and a margin.
     reserve_s: float = 210.0
 
 

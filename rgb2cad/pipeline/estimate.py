@@ -10,6 +10,7 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import cv2
@@ -18,7 +19,13 @@ import torch
 
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import project
-from rgb2cad.geometry.edges import EdgeField, align_edges, edge_agreement, photo_edge_field
+from rgb2cad.geometry.edges import (
+    EdgeField,
+    MeshEdges,
+    align_edges,
+    edge_agreement,
+    photo_edge_field,
+)
 from rgb2cad.geometry.pnp import solve_pnp_ransac
 from rgb2cad.geometry.pose_search import local_search, place_on_mask
 from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
@@ -96,7 +103,13 @@ class PhotoFeatures:
     # (object id, view) -> (h * w, N_v) similarities of every cell to the view's keypoints,
     # filled by descriptor_fit as it needs them (a pose search asks for a few views often).
     view_similarity: dict = field(default_factory=dict)
-    edge_field: EdgeField | None = None  # the colour crop's edges (none for a depth map)
+    crop: np.ndarray | None = None  # (S, S, 3) uint8 the colour network input (none for depth)
+
+    @cached_property
+    def edge_field(self) -> EdgeField | None:
+        """The colour crop's edges (geometry.edges), computed when the edge search first asks;
+        None for a depth map."""
+        return None if self.crop is None else photo_edge_field(self.crop)
 
 
 class EstimateError(ValueError):
@@ -165,7 +178,7 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                          stride / crop_from_image[0, 0], time.perf_counter() - start,
                          out["prob"][0].cpu().numpy(), crop_from_image @ K, config.size,
                          out["desc"][0].permute(1, 2, 0).cpu().numpy(),
-                         edge_field=None if is_depth else photo_edge_field(crop))
+                         crop=None if is_depth else crop)
 
 
 def match_object(features: PhotoFeatures, repo: ObjectRepository,
@@ -270,12 +283,11 @@ def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
     return poses
 
 
-def edge_search(features: PhotoFeatures, repo: ObjectRepository, full_outline: ObjectRepository,
+def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
                 candidates: list, centre: np.ndarray, config: EstimateConfig) -> list:
     """The edge stage of the pose search (EstimateConfig.edge_candidates): candidates (best
-    first) searched again for pose_fit x edge agreement; returns the refined ones, their fit
-    the sharp stage's score. `repo` holds the mesh for fits, `full_outline` the whole one."""
-    edges = full_outline.outline_edges(config.edge_faces, config.fit_faces)
+    first) searched again for pose_fit x agreement with the model's `edges`; returns the
+    refined ones, their fit the sharp stage's score."""
     tolerance = 0.03 * repo.size  # depth of a hidden edge behind the surface seen
 
     def scorer(tau_px: float):
@@ -382,9 +394,10 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
             pose, fit, _ = local_search(lambda p: pose_fit(features, repo, p),
                                         start.cam_from_obj, centre, config.search_evaluations)
             candidates.append(_Candidate(pose, fit))
-    if searching and features.edge_field is not None and config.edge_candidates > 0:
+    if searching and config.edge_candidates > 0 and features.edge_field is not None:
         candidates.sort(key=key, reverse=True)
-        candidates = edge_search(features, repo, full_outline, candidates, centre, config)
+        edges = full_outline.outline_edges(config.edge_faces, config.fit_faces)
+        candidates = edge_search(features, repo, edges, candidates, centre, config)
     if not candidates:
         return {"object_id": repo.object_id, "ok": False, "cam_from_obj": np.eye(4),
                 "inliers": 0, "matches": int(len(hypotheses[0][0])) if hypotheses else 0,
