@@ -39,6 +39,13 @@ def _translation(center) -> np.ndarray:
     return transform
 
 
+def _rotation_z(degrees: float) -> np.ndarray:
+    transform = np.eye(4)
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    transform[:2, :2] = [[c, -s], [s, c]]
+    return transform
+
+
 def _oriented(mesh, axis: str, center):
     """Turn a z-aligned primitive to `axis` and move it to `center`."""
     rotations = {
@@ -124,10 +131,18 @@ def hammer():
 
 
 def wrench():
+    # The open jaw is turned 15 degrees in the plane, as on a real open-end wrench: a flat
+    # wrench with a straight jaw looks the same after a half turn about its handle.
+    jaw = [_box((0.012, 0.034, 0.01), (-0.106, 0, 0.005)),
+           _box((0.026, 0.01, 0.01), (-0.125, 0.012, 0.005)),
+           _box((0.026, 0.01, 0.01), (-0.125, -0.012, 0.005))]
+    turn = _translation((-0.1, 0, 0)) @ _rotation_z(15.0) @ _translation((0.1, 0, 0))
+    for part in jaw:
+        part.apply_transform(turn)
     return [
         _box((0.2, 0.022, 0.008), (0, 0, 0.004)),
         _ring(0.012, 0.022, 0.01, (0.11, 0, 0.005)),
-        _box((0.045, 0.03, 0.01), (-0.115, 0, 0.005)),  # open jaw end
+        *jaw,
     ]
 
 
@@ -136,7 +151,9 @@ def screwdriver():
         _cylinder(0.016, 0.1, (0, 0, 0.05), sections=6),  # hexagonal handle
         _cylinder(0.004, 0.12, (0, 0, 0.16), sections=16),
         _box((0.008, 0.0015, 0.012), (0, 0, 0.226)),
-        _box((0.006, 0.01, 0.06), (0.018, 0, 0.06)),  # a pocket clip: not symmetric about z
+        # A clip standing off the handle: without it the screwdriver is nearly symmetric
+        # about its axis, and its turn about it shows in no photo.
+        _box((0.01, 0.012, 0.07), (0.02, 0, 0.065)),
     ]
 
 
