@@ -53,10 +53,17 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
 
 
 def _hypothesis_options(command):
-    """--view-hypotheses, --verify, --search-candidates and --edge-candidates, shared by
-    estimate and evaluate."""
+    """--view-hypotheses, --verify, --search-candidates, --edge-candidates and
+    --template-candidates, shared by estimate and evaluate."""
     command = click.option(
-        "--edge-candidates", type=click.IntRange(min=0), default=12, show_default=True,
+        "--template-candidates", type=click.IntRange(min=0), default=8, show_default=True,
+        help="With the edge search, on photos with an object box: the model's edges seen "
+             "from 400 directions over the sphere at 72 turns each, fitted to the box and "
+             "scored on the photo's edges; this many best distinct ones join the edge "
+             "search's candidates (they cover rotations that no match reaches); 0 switches "
+             "them off.")(command)
+    command = click.option(
+        "--edge-candidates", type=click.IntRange(min=0), default=6, show_default=True,
         help="With the search, on colour photos: this many best-fitting distinct candidates, "
              "aligned by edge ICP, are searched again for the fit times the "
              "agreement of the model's visible contour and crease edges with the photo's "
@@ -304,7 +311,7 @@ def _images(paths: tuple[Path, ...]) -> list[Path]:
 @click.pass_context
 def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_mm, sensor_mm,
              bbox, out_path, viz_dir, size, view_hypotheses, verify, search_candidates,
-             edge_candidates, device) -> None:
+             edge_candidates, template_candidates, device) -> None:
     """Estimate the object's pose in photos (files or folders of images).
 
     Prints one JSON line per image: image, object_id, R (rows), t (CAD units), azimuth,
@@ -340,7 +347,8 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
         raise click.ClickException(message) from None
     config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify,
                             search_candidates=search_candidates,
-                            edge_candidates=edge_candidates)
+                            edge_candidates=edge_candidates,
+                            template_candidates=template_candidates)
     records, failures = [], 0
     for path in _images(images):
         try:
@@ -395,7 +403,7 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
 @click.pass_context
 def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir, group_by,
              modality, size, view_hypotheses, verify, search_candidates, edge_candidates,
-             device) -> None:
+             template_candidates, device) -> None:
     """Evaluate on an annotated data set with the ground-truth boxes: the paper's Az., El.,
     Pl. accuracy at pi/6, Acc_pi/6 and MedErr per object and overall, for each method."""
     from rgb2cad.cache.repository import read_repository
@@ -416,7 +424,8 @@ def evaluate(ctx, dataset_spec, repo_path, run_dir, methods, out_dir, report_dir
     methods = methods or ("ours", "template", "random")
     config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify,
                             search_candidates=search_candidates,
-                            edge_candidates=edge_candidates)
+                            edge_candidates=edge_candidates,
+                            template_candidates=template_candidates)
     results = run_evaluation(instances, repos, model, tuple(methods), config,
                              progress=not ctx.obj["quiet"], modality=modality)
     summary = tables(results, group_by)

@@ -1,8 +1,8 @@
 """Model edges against photo edges, on a cube with known answers."""
 
-import cv2
 import numpy as np
 import trimesh
+from drawing import flat_shaded
 
 from rgb2cad.geometry.edges import (
     align_edges,
@@ -47,22 +47,7 @@ def test_seen_head_on_only_the_front_square_is_drawn():
 
 
 def _photo_of(vertices, faces, pose) -> np.ndarray:
-    """A flat-shaded picture (128, 128, 3) of the model at a pose: each face a grey by its
-    normal, drawn far to near on a dark background."""
-    image = np.full((128, 128, 3), 20, np.uint8)
-    points = vertices @ pose[:3, :3].T + pose[:3, 3]
-    uv = points @ K.T
-    uv = uv[:, :2] / uv[:, 2:]
-    normals = np.cross(points[faces[:, 1]] - points[faces[:, 0]],
-                       points[faces[:, 2]] - points[faces[:, 0]])
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    for i in np.argsort(-points[faces].mean(axis=1)[:, 2]):
-        if normals[i] @ points[faces[i]].mean(axis=0) >= 0:
-            continue
-        grey = int(60 + 190 * abs(normals[i] @ np.array([0.3, -0.5, -0.8]) / 1.0))
-        cv2.fillConvexPoly(image, np.round(uv[faces[i]] * 16).astype(np.int32),
-                           (grey, grey, grey), shift=4)
-    return image
+    return flat_shaded(vertices, faces, pose, K)
 
 
 def test_the_true_pose_agrees_and_a_shifted_one_does_not():

@@ -62,6 +62,20 @@ class ObjectRepository:
                 *self.coarse_outline(max_faces), occluder=self.coarse_outline(occluder_faces))
         return kept[max_faces, occluder_faces]
 
+    def edge_templates(self, max_faces: int, occluder_faces: int, views: int, points: int):
+        """Edge templates (geometry.edge_templates) of outline_edges(max_faces,
+        occluder_faces) about the outline's box centre; computed once per object and kept."""
+        from rgb2cad.geometry.edge_templates import edge_templates
+
+        kept = self.__dict__.setdefault("_edge_templates", {})
+        key = (max_faces, occluder_faces, views, points)
+        if key not in kept:
+            vertices = self.outline_vertices
+            centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+            kept[key] = edge_templates(self.outline_edges(max_faces, occluder_faces), centre,
+                                       self.size, views, points)
+        return kept[key]
+
 
 def write_object(path: Path, repo: ObjectRepository, file_attrs: dict) -> None:
     """Add or replace one object's group. The group is written under a temporary name and

@@ -38,9 +38,9 @@ class DemoConfig:
     workers: int = 2
     min_steps: int = 20
     max_steps: int = 5000
-    # Kept for export, evaluation (about 1 s an image: the edge search) and the report;
-    # measured 124-172 s for the 108 held-out views, and a margin.
-    reserve_s: float = 210.0
+    # Kept for export, evaluation (about 1.4 s an image: the edge search and templates) and
+    # the report; measured 124-172 s for the 108 held-out views at 1 s an image, and a margin.
+    reserve_s: float = 250.0
 
 
 def _step_seconds(cache: Path, work: Path, train_config) -> float:

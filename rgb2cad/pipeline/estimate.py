@@ -19,6 +19,7 @@ import torch
 
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import project
+from rgb2cad.geometry.edge_templates import match_templates, template_pose
 from rgb2cad.geometry.edges import (
     EdgeField,
     MeshEdges,
@@ -73,7 +74,7 @@ class EstimateConfig:
     # model's visible contour and crease edges on the photo's edges, geometry.edges):
     # edge_evaluations each with a broad edge tolerance, then the edge_keep best
     # edge_refine_evaluations more with a sharp one. 0 candidates switches it off.
-    edge_candidates: int = 12
+    edge_candidates: int = 6
     edge_evaluations: int = 20
     edge_keep: int = 3
     edge_refine_evaluations: int = 40
@@ -84,6 +85,15 @@ class EstimateConfig:
     # Each candidate starts the edge search aligned by this many iterations of edge ICP
     # (geometry.edges.align_edges), which moves all six degrees of freedom at once.
     edge_icp: int = 8
+    # With the edge search, edge templates (beyond the paper, geometry.edge_templates): the
+    # model's edges from template_views directions over the sphere, each at template_rolls
+    # turns, fitted to the photo's object box and scored on its edges; the
+    # template_candidates best join the edge search's candidates. They need the box;
+    # 0 candidates switches them off.
+    template_candidates: int = 8
+    template_views: int = 400
+    template_rolls: int = 72
+    template_points: int = 96
 
 
 @dataclass
@@ -104,6 +114,7 @@ class PhotoFeatures:
     # filled by descriptor_fit as it needs them (a pose search asks for a few views often).
     view_similarity: dict = field(default_factory=dict)
     crop: np.ndarray | None = None  # (S, S, 3) uint8 the colour network input (none for depth)
+    box: tuple | None = None  # (x0, y0, x1, y1) the object's box in the crop, px; None: none
 
     @cached_property
     def edge_field(self) -> EdgeField | None:
@@ -178,7 +189,17 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                          stride / crop_from_image[0, 0], time.perf_counter() - start,
                          out["prob"][0].cpu().numpy(), crop_from_image @ K, config.size,
                          out["desc"][0].permute(1, 2, 0).cpu().numpy(),
-                         crop=None if is_depth else crop)
+                         crop=None if is_depth else crop, box=_box_in_crop(bbox, crop_from_image))
+
+
+def _box_in_crop(bbox: tuple | None, crop_from_image: np.ndarray) -> tuple | None:
+    """The box (x0, y0, x1, y1) in the crop's pixels; None for None."""
+    if bbox is None:
+        return None
+    x0, y0, x1, y1 = bbox
+    corners = crop_from_image @ np.array([[x0, x1], [y0, y1], [1.0, 1.0]])
+    return (float(corners[0, 0]), float(corners[1, 0]), float(corners[0, 1]),
+            float(corners[1, 1]))
 
 
 def match_object(features: PhotoFeatures, repo: ObjectRepository,
@@ -283,11 +304,28 @@ def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
     return poses
 
 
+def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
+                        config: EstimateConfig) -> list:
+    """The poses of the template_candidates best edge templates on the photo (EstimateConfig),
+    best first; none without a box or an edge field."""
+    if config.template_candidates <= 0 or features.box is None or features.edge_field is None:
+        return []
+    templates = repo.edge_templates(config.edge_faces, config.fit_faces, config.template_views,
+                                    config.template_points)
+    # Neighbouring views match alike: take more, and keep the distinct ones.
+    found = match_templates(features.edge_field, templates, features.K_crop, features.box,
+                            config.template_rolls, config.edge_tau_px[0],
+                            4 * config.template_candidates)
+    poses = [_Candidate(template_pose(templates, m, features.K_crop), m.score) for m in found]
+    return [c.cam_from_obj for c in distinct_candidates(poses, config.template_candidates)]
+
+
 def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
-                candidates: list, centre: np.ndarray, config: EstimateConfig) -> list:
+                candidates: list, centre: np.ndarray, config: EstimateConfig,
+                templated: list = ()) -> list:
     """The edge stage of the pose search (EstimateConfig.edge_candidates): candidates (best
-    first) searched again for pose_fit x agreement with the model's `edges`; returns the
-    refined ones, their fit the sharp stage's score."""
+    first) and the `templated` poses searched again for pose_fit x agreement with the
+    model's `edges`; returns the refined ones, their fit the sharp stage's score."""
     tolerance = 0.03 * repo.size  # depth of a hidden edge behind the surface seen
 
     def scorer(tau_px: float):
@@ -297,6 +335,8 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
 
     broad, sharp = scorer(config.edge_tau_px[0]), scorer(config.edge_tau_px[1])
     pool = distinct_candidates(candidates, config.edge_candidates)
+    pool = distinct_candidates(pool + [_Candidate(p, 0.0) for p in templated], len(pool)
+                               + len(templated))
     starts = [c.cam_from_obj for c in pool]
     if config.edge_icp > 0:
         starts = [align_edges(features.edge_field, edges, features.K_crop, p, tolerance,
@@ -397,7 +437,8 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
     if searching and config.edge_candidates > 0 and features.edge_field is not None:
         candidates.sort(key=key, reverse=True)
         edges = full_outline.outline_edges(config.edge_faces, config.fit_faces)
-        candidates = edge_search(features, repo, edges, candidates, centre, config)
+        templated = template_candidates(features, full_outline, config)
+        candidates = edge_search(features, repo, edges, candidates, centre, config, templated)
     if not candidates:
         return {"object_id": repo.object_id, "ok": False, "cam_from_obj": np.eye(4),
                 "inliers": 0, "matches": int(len(hypotheses[0][0])) if hypotheses else 0,

@@ -1,0 +1,169 @@
+"""Edge templates: a global search of the rotation on a photo's edges (beyond the paper).
+
+The learned matches and the placed repository views give pose candidates near the answer
+for most photos, but for thin or nearly symmetric models none of them may lie within reach
+of a local search. Edge templates cover every rotation: the model's visible contour and
+crease edges seen from `views` directions spread evenly over the sphere, each turned about
+the camera axis by `rolls` angles, scaled and moved onto the photo's object box, and scored
+on the photo's edges (the agreement of geometry.edges). No training is needed.
+
+    templates = edge_templates(edges, centre, size)      # once per model
+    found = match_templates(field, templates, K, box)    # per photo: the best few
+    cam_from_obj = template_pose(templates, found[0], K)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rgb2cad.geometry.edges import MeshEdges, visible_edge_samples
+
+
+def sphere_directions(count: int) -> np.ndarray:
+    """(count, 3) unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    k = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * k / count
+    azimuth = np.pi * (1.0 + 5.0 ** 0.5) * k
+    r = np.sqrt(np.maximum(0.0, 1.0 - z ** 2))
+    return np.stack([r * np.cos(azimuth), r * np.sin(azimuth), z], axis=1)
+
+
+def look_along(direction: np.ndarray) -> np.ndarray:
+    """cam_from_obj rotation (3, 3) of a camera whose optical axis (+z) points along
+    `direction` (3,), object frame; the camera's x axis is level with the object's xy plane
+    where it can be (any choice would do: the rolls cover the rest)."""
+    z = direction / np.linalg.norm(direction)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])
+
+
+def rotation_onto(ray: np.ndarray) -> np.ndarray:
+    """(3, 3) the smallest rotation that takes the optical axis (0, 0, 1) onto `ray` (3,)."""
+    r = ray / np.linalg.norm(ray)
+    axis = np.cross([0.0, 0.0, 1.0], r)
+    s, c = np.linalg.norm(axis), r[2]
+    if s < 1e-12:
+        return np.eye(3)
+    k = axis / s
+    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * cross + (1 - c) * cross @ cross
+
+
+@dataclass(frozen=True)
+class EdgeTemplates:
+    """The model's visible edges seen from evenly spread directions, at a canonical pose
+    (the model's centre on the optical axis at `depth`), in normalised image coordinates
+    (x / z, y / z)."""
+
+    rotations: np.ndarray  # (V, 3, 3) cam_from_obj of each direction, before any roll
+    points: np.ndarray  # (V, P, 2) float32 edge points, normalised coordinates
+    normals: np.ndarray  # (V, P, 2) float32 unit image normals of their edges
+    valid: np.ndarray  # (V,) bool: any edge is visible (else the view's points are 0)
+    centre: np.ndarray  # (3,) the object point on the optical axis, object frame
+    depth: float  # its canonical depth, CAD units
+
+
+def edge_templates(edges: MeshEdges, centre: np.ndarray, size: float, views: int = 400,
+                   points: int = 96, image_px: int = 256) -> EdgeTemplates:
+    """Templates of a model's edges (geometry.edges.mesh_edges) from `views` directions,
+    each keeping `points` of its visible edge points (evenly along the samples; repeated
+    where fewer are visible).
+
+    The canonical camera sees the model (bounding-box diagonal `size`) across about half of
+    an image of image_px, so that the visibility raster resolves its parts."""
+    depth = 3.0 * size
+    focal = image_px / 2 * depth / size
+    K = np.array([[focal, 0.0, image_px / 2 - 0.5], [0.0, focal, image_px / 2 - 0.5],
+                  [0.0, 0.0, 1.0]])
+    directions = sphere_directions(views)
+    rotations = np.stack([look_along(d) for d in directions])
+    out_points = np.zeros((views, points, 2), np.float32)
+    out_normals = np.zeros((views, points, 2), np.float32)
+    valid = np.zeros(views, bool)
+    for v, rotation in enumerate(rotations):
+        pose = np.eye(4)
+        pose[:3, :3] = rotation
+        pose[:3, 3] = np.array([0.0, 0.0, depth]) - rotation @ centre
+        uv, direction = visible_edge_samples(edges, K, pose, image_px, 0.03 * size)
+        if len(uv) == 0:
+            continue
+        keep = np.linspace(0, len(uv) - 1, points).round().astype(int)
+        out_points[v] = (uv[keep] - K[:2, 2]) / focal
+        out_normals[v] = np.stack([-direction[keep, 1], direction[keep, 0]], axis=1)
+        valid[v] = True
+    return EdgeTemplates(rotations, out_points, out_normals, valid, np.asarray(centre, float),
+                         depth)
+
+
+@dataclass(frozen=True)
+class TemplateMatch:
+    """One template on a photo: pixel = scale x focal x (rolled normalised point) + offset,
+    as if the model's centre were at the template's depth / scale."""
+
+    score: float
+    view: int
+    roll: float  # radians, about the optical axis
+    scale: float  # the template's depth over the photo's
+    offset: np.ndarray  # (2,) px, where the model's centre projects
+
+
+def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
+                    box: tuple[float, float, float, float], rolls: int = 36,
+                    tau_px: float = 4.0, count: int = 8) -> list[TemplateMatch]:
+    """The `count` best templates (each view at `rolls` turns about the optical axis) on a
+    photo's edges (geometry.edges.EdgeField, intrinsics K (3, 3)), each scaled and moved so
+    that the box of its points fills the photo's object `box` (x0, y0, x1, y1, px) along
+    the axis that the box fills more (the other may be cut by an occluder). The score is
+    edge_agreement's: exp(-d^2 / 2 tau^2) x |cos| between the edge's normal and the photo's
+    gradient, averaged over the template's points. At most one match per view."""
+    angles = np.arange(rolls) * 2 * np.pi / rolls
+    c = np.cos(angles).astype(np.float32)[:, None]  # (R, 1)
+    s = np.sin(angles).astype(np.float32)[:, None]
+    px, py = templates.points[:, None, :, 0], templates.points[:, None, :, 1]  # (V, 1, P)
+    x, y = c * px - s * py, s * px + c * py  # (V, R, P) rolled
+    x0, y0, x1, y1 = box
+    fx, fy = np.float32(K[0, 0]), np.float32(K[1, 1])
+    low_x, high_x, low_y, high_y = x.min(axis=2), x.max(axis=2), y.min(axis=2), y.max(axis=2)
+    scale = np.maximum((x1 - x0) / np.maximum((high_x - low_x) * fx, 1e-9),
+                       (y1 - y0) / np.maximum((high_y - low_y) * fy, 1e-9))  # (V, R)
+    offset_x = (x0 + x1) / 2 - scale * (low_x + high_x) / 2 * fx
+    offset_y = (y0 + y1) / 2 - scale * (low_y + high_y) / 2 * fy
+    u = np.rint(x * (scale * fx)[..., None] + offset_x[..., None]).astype(np.int32)
+    v = np.rint(y * (scale * fy)[..., None] + offset_y[..., None]).astype(np.int32)
+    h, w = field.distance.shape
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    flat = np.where(inside, v * w + u, 0)
+    d = field.distance.reshape(-1)[flat]
+    gradient = field.gradient.reshape(-1, 2).astype(np.float32)
+    gx, gy = gradient[flat, 0], gradient[flat, 1]
+    # |cos| between the photo's gradient and the rolled normal (c nx - s ny, s nx + c ny).
+    nx, ny = templates.normals[:, None, :, 0], templates.normals[:, None, :, 1]
+    cos = c * (gx * nx + gy * ny) + s * (gy * nx - gx * ny)
+    agree = np.where(inside, np.exp(-0.5 * (d / tau_px) ** 2) * np.abs(cos), 0.0)
+    score = np.where(templates.valid[:, None], agree.mean(axis=2), 0.0)  # (V, R)
+    best_roll = score.argmax(axis=1)
+    per_view = score[np.arange(len(score)), best_roll]
+    order = np.argsort(-per_view)[:count]
+    return [TemplateMatch(float(per_view[v]), int(v), float(angles[best_roll[v]]),
+                          float(scale[v, best_roll[v]]),
+                          np.array([offset_x[v, best_roll[v]], offset_y[v, best_roll[v]]],
+                                   float)) for v in order]
+
+
+def template_pose(templates: EdgeTemplates, match: TemplateMatch, K: np.ndarray) -> np.ndarray:
+    """cam_from_obj (4, 4) of a template match: the template's rotation, rolled, with the
+    model's centre on the ray through match.offset at the depth that the scale gives, and
+    turned with that ray so that the model looks as it did on the optical axis."""
+    c, s = np.cos(match.roll), np.sin(match.roll)
+    roll = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    ray = np.linalg.solve(K, np.array([*match.offset, 1.0]))
+    onto = rotation_onto(ray)
+    depth = templates.depth / match.scale
+    pose = np.eye(4)
+    pose[:3, :3] = onto @ roll @ templates.rotations[match.view]
+    pose[:3, 3] = onto @ np.array([0.0, 0.0, depth]) - pose[:3, :3] @ templates.centre
+    return pose
