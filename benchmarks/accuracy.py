@@ -9,8 +9,9 @@ Each variant is a name and a JSON object of TrainConfig fields that differ from 
 (the backbone, batch and size as `rgb2cad train`'s defaults). Each is trained for --steps
 steps into OUT/NAME (an existing OUT/NAME/model.pt is reused), exported, and evaluated on
 every --views folder (`rgb2cad.pipeline.datasets.write_views_dataset` layout, e.g. the demo's
-test_views): ours with verification, pose search and edge search (the default), ours without
-the edge search (--edge-candidates 0), ours verified without the search
+test_views): ours with verification, pose search, edge search and edge templates (the
+default), ours without the templates (--template-candidates 0), ours without the edge
+search (--edge-candidates 0), ours verified without the search
 (--search-candidates 0), ours with a single PnP and no verification (the paper's
 protocol), the template baseline, and ours on the views' depth
 (the depth branch: the upper bound of the RGB transfer). Prints Acc_pi/6 per variant, and
@@ -62,9 +63,9 @@ def main() -> None:
     views = [v for folder in args.views for v in load_views(folder)]
     variants = [v.partition("=") for v in args.variant] or [("default", "=", "{}")]
     print(f"{len(views)} held-out views, {args.steps} steps per variant; Acc_pi/6")
-    print("| variant | train s | ours RGB | ours RGB, no edges | ours RGB, no search "
-          "| ours RGB, single PnP | template RGB | ours depth |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| variant | train s | ours RGB | ours RGB, no templates | ours RGB, no edges "
+          "| ours RGB, no search | ours RGB, single PnP | template RGB | ours depth |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, _, text in variants:
         run = args.out / name
         seconds = 0.0
@@ -79,7 +80,9 @@ def main() -> None:
         plain = EstimateConfig(view_hypotheses=0, verify=False)
         no_search = EstimateConfig(search_candidates=0)
         no_edges = EstimateConfig(edge_candidates=0)
+        no_templates = EstimateConfig(template_candidates=0)
         row = [accuracy(views, repos, model, "ours", EstimateConfig(), "rgb"),
+               accuracy(views, repos, model, "ours", no_templates, "rgb"),
                accuracy(views, repos, model, "ours", no_edges, "rgb"),
                accuracy(views, repos, model, "ours", no_search, "rgb"),
                accuracy(views, repos, model, "ours", plain, "rgb"),

@@ -100,7 +100,8 @@ def main() -> None:
         repo = dataclasses.replace(repo, outline_vertices=np.asarray(mesh.vertices),
                                    outline_faces=np.asarray(mesh.faces), size=1.0)
         row = []
-        for label, cfg in (("search with edges", EstimateConfig()),
+        for label, cfg in (("search with edges and templates", EstimateConfig()),
+                           ("without templates", EstimateConfig(template_candidates=0)),
                            ("without edges", EstimateConfig(edge_candidates=0)),
                            ("no search", EstimateConfig(search_candidates=0))):
             estimate_image(model, images[0], K, {"obj000": repo}, (220, 140, 420, 340), cfg)

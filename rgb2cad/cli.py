@@ -65,7 +65,7 @@ def _hypothesis_options(command):
     command = click.option(
         "--edge-candidates", type=click.IntRange(min=0), default=6, show_default=True,
         help="With the search, on colour photos: this many best-fitting distinct candidates, "
-             "aligned by edge ICP, are searched again for the fit times the "
+             "aligned by edge ICP, are searched again for the square root of the fit times the "
              "agreement of the model's visible contour and crease edges with the photo's "
              "edges (20 scores each, then the 3 best 40 more); 0 switches the edge search "
              "off.")(command)

@@ -85,6 +85,10 @@ class EstimateConfig:
     # Each candidate starts the edge search aligned by this many iterations of edge ICP
     # (geometry.edges.align_edges), which moves all six degrees of freedom at once.
     edge_icp: int = 8
+    # The edge search's score is edge agreement x pose_fit ** edge_fit_power: the fit's
+    # keypoint map and descriptors are coarse on thin objects, where at 1 they outvoted the
+    # edges (the demo's wrench: a fit of 0.1 at the true pose against 0.5 at a wrong one).
+    edge_fit_power: float = 0.5
     # With the edge search, edge templates (beyond the paper, geometry.edge_templates): the
     # model's edges from template_views directions over the sphere, each at template_rolls
     # turns, fitted to the photo's object box and scored on its edges; the
@@ -325,13 +329,14 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                 templated: list = ()) -> list:
     """The edge stage of the pose search (EstimateConfig.edge_candidates): candidates (best
     first) and the `templated` poses searched again for pose_fit x agreement with the
-    model's `edges`; returns the refined ones, their fit the sharp stage's score."""
+    model's `edges`; returns the refined ones, their fit the sharp stage's score (the
+    agreement x pose_fit ** edge_fit_power)."""
     tolerance = 0.03 * repo.size  # depth of a hidden edge behind the surface seen
 
     def scorer(tau_px: float):
         return lambda pose: (edge_agreement(features.edge_field, edges, features.K_crop, pose,
                                             tolerance, tau_px)
-                             * pose_fit(features, repo, pose))
+                             * pose_fit(features, repo, pose) ** config.edge_fit_power)
 
     broad, sharp = scorer(config.edge_tau_px[0]), scorer(config.edge_tau_px[1])
     pool = distinct_candidates(candidates, config.edge_candidates)
