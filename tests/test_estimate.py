@@ -310,3 +310,44 @@ def test_descriptor_fit_is_one_where_the_photo_shows_the_models_descriptors(repo
     turned = look_at_pose(centre, float(np.linalg.norm(pose[:3, 3])), 2.0, -0.5, 0.0,
                           chair.up_axis)
     assert descriptor_fit(features, chair, turned) < 0.5
+
+
+def test_edge_templates_find_a_photo_turned_far_about_the_optical_axis(repo):
+    """A picture of the chair turned by 150 degrees about the optical axis and no match
+    hypothesis at all: the placed repository views are upright and the searches cannot turn
+    that far, so without templates the pose stays wrong; the edge templates find it."""
+    from drawing import flat_shaded
+
+    from rgb2cad.geometry.pose_search import turned_about
+    from rgb2cad.geometry.silhouette import silhouette_cells
+    from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
+    from rgb2cad.pipeline.estimate import (
+        EstimateConfig,
+        PhotoFeatures,
+        model_centre,
+        solve_hypotheses,
+    )
+
+    chair = read_repository(repo)["chair"]
+    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
+    centre = model_centre(chair)
+    upright = look_at_pose(centre, 2.5 * chair.size, 0.7, 0.35, 0.0, chair.up_axis)
+    true_pose = turned_about(upright, centre, cv2.Rodrigues(np.radians([0.0, 0.0, 150.0]))[0])
+    photo = flat_shaded(chair.outline_vertices, chair.outline_faces, true_pose, K, 256)
+    ys, xs = np.nonzero(photo[..., 0] > 20)
+    prob_map = silhouette_cells(chair.outline_vertices, chair.outline_faces, K, true_pose,
+                                256, 16)
+    features = PhotoFeatures(np.zeros((0, 2)), np.zeros((0, 4)), np.zeros(0), np.zeros(4),
+                             16.0, 0.0, prob_map, K, 256, crop=photo,
+                             box=(xs.min(), ys.min(), xs.max(), ys.max()))
+    errors = {}
+    for count in (0, 8):
+        out = solve_hypotheses(features, chair, [], K, EstimateConfig(template_candidates=count))
+        assert out["ok"]
+        errors[count] = np.degrees(geodesic_distance(out["cam_from_obj"][:3, :3],
+                                                     true_pose[:3, :3]))
+    assert errors[0] > 30.0 and errors[8] < 8.0
+    # Without the object's box there are no templates.
+    features.box = None
+    out = solve_hypotheses(features, chair, [], K, EstimateConfig())
+    assert np.degrees(geodesic_distance(out["cam_from_obj"][:3, :3], true_pose[:3, :3])) > 30
