@@ -328,9 +328,9 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                 candidates: list, centre: np.ndarray, config: EstimateConfig,
                 templated: list = ()) -> list:
     """The edge stage of the pose search (EstimateConfig.edge_candidates): candidates (best
-    first) and the `templated` poses searched again for pose_fit x agreement with the
-    model's `edges`; returns the refined ones, their fit the sharp stage's score (the
-    agreement x pose_fit ** edge_fit_power)."""
+    first) and the `templated` poses searched again for the agreement with the model's
+    `edges` x pose_fit ** edge_fit_power; returns the refined ones, their fit the sharp
+    stage's score."""
     tolerance = 0.03 * repo.size  # depth of a hidden edge behind the surface seen
 
     def scorer(tau_px: float):
