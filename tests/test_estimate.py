@@ -203,26 +203,51 @@ def test_bop_depth_and_masks_are_read(shared_dir):
     assert cv2 is not None
 
 
+# A 256 px network input: 16 x 16 cells of 16 px.
+K_256 = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
+
+
+def _mask_of(repo, cam_from_obj: np.ndarray) -> np.ndarray:
+    """(16, 16) a keypoint map that covers the model's silhouette at a pose exactly."""
+    from rgb2cad.geometry.silhouette import silhouette_cells
+
+    return silhouette_cells(repo.outline_vertices, repo.outline_faces, K_256, cam_from_obj,
+                            256, 16)
+
+
+def _chair_turned(repo_path, azimuth: float, elevation: float, turn_deg):
+    """The chair's repository, a pose looking at its centre from (azimuth, elevation) at 2.5
+    times its size, and that pose turned by turn_deg (3,) about the camera's axes through
+    the centre."""
+    import cv2
+
+    from rgb2cad.geometry.pose_search import turned_about
+    from rgb2cad.geometry.viewpoint import look_at_pose
+
+    chair = read_repository(repo_path)["chair"]
+    centre = chair.outline_centre()
+    pose = look_at_pose(centre, 2.5 * chair.size, azimuth, elevation, 0.0, chair.up_axis)
+    return chair, pose, turned_about(pose, centre, cv2.Rodrigues(np.radians(turn_deg))[0])
+
+
 def test_verification_prefers_the_hypothesis_whose_silhouette_fits(repo):
     """Two match hypotheses of the chair: exact matches at the true pose (20), and more (30)
     that are exact at a pose turned by 90 degrees. The most inliers would pick the wrong pose;
     the silhouette against a keypoint map that covers the object at the true pose picks the
     right one."""
     from rgb2cad.geometry.camera import project
-    from rgb2cad.geometry.silhouette import silhouette_cells
     from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
     from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures, solve_hypotheses
 
     chair = read_repository(repo)["chair"]
-    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
+    K = K_256
     centre = chair.outline_vertices.mean(axis=0)
     true_pose = look_at_pose(centre, 2.5 * chair.size, 0.3, 0.4, 0.0, chair.up_axis)
     wrong_pose = look_at_pose(centre, 2.5 * chair.size, 0.3 + np.pi / 2, 0.4, 0.0,
                               chair.up_axis)
     points = chair.xyz[:30]
     pix_true, pix_wrong = project(K, true_pose, points[:20]), project(K, wrong_pose, points)
-    prob_map = silhouette_cells(chair.outline_vertices, chair.outline_faces, K, true_pose,
-                                256, 16)
+    prob_map = _mask_of(chair, true_pose)
     features = PhotoFeatures(np.r_[pix_true, pix_wrong], np.zeros((50, 4)), np.ones(50),
                              np.zeros(4), 16.0, 0.0, prob_map, K, 256)
     hypotheses = [(np.arange(20), np.arange(20)), (np.arange(20, 50), np.arange(30))]
@@ -237,27 +262,14 @@ def test_the_pose_search_corrects_a_hypothesis_20_degrees_off(repo):
     map that covers the object at the true pose, the search (from the hypothesis and from the
     repository views placed on the map) ends within a few degrees of it. Without the search
     the hypothesis stands."""
-    import cv2
-
     from rgb2cad.geometry.camera import project
-    from rgb2cad.geometry.pose_search import turned_about
-    from rgb2cad.geometry.silhouette import silhouette_cells
-    from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
-    from rgb2cad.pipeline.estimate import (
-        EstimateConfig,
-        PhotoFeatures,
-        model_centre,
-        solve_hypotheses,
-    )
+    from rgb2cad.geometry.viewpoint import geodesic_distance
+    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures, solve_hypotheses
 
-    chair = read_repository(repo)["chair"]
-    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
-    centre = model_centre(chair)
-    true_pose = look_at_pose(centre, 2.5 * chair.size, 0.3, 0.4, 0.0, chair.up_axis)
-    start = turned_about(true_pose, centre, cv2.Rodrigues(np.radians([0.0, 20.0, 0.0]))[0])
+    chair, true_pose, start = _chair_turned(repo, 0.3, 0.4, [0.0, 20.0, 0.0])
+    K = K_256
     points = chair.xyz[:30]
-    prob_map = silhouette_cells(chair.outline_vertices, chair.outline_faces, K, true_pose,
-                                256, 16)
+    prob_map = _mask_of(chair, true_pose)
     features = PhotoFeatures(project(K, start, points), np.zeros((30, 4)), np.ones(30),
                              np.zeros(4), 16.0, 0.0, prob_map, K, 256)
     hypotheses = [(np.arange(30), np.arange(30))]
@@ -318,25 +330,14 @@ def test_edge_templates_find_a_photo_turned_far_about_the_optical_axis(repo):
     that far, so without templates the pose stays wrong; the edge templates find it."""
     from drawing import flat_shaded
 
-    from rgb2cad.geometry.pose_search import turned_about
-    from rgb2cad.geometry.silhouette import silhouette_cells
-    from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
-    from rgb2cad.pipeline.estimate import (
-        EstimateConfig,
-        PhotoFeatures,
-        model_centre,
-        solve_hypotheses,
-    )
+    from rgb2cad.geometry.viewpoint import geodesic_distance
+    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures, solve_hypotheses
 
-    chair = read_repository(repo)["chair"]
-    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
-    centre = model_centre(chair)
-    upright = look_at_pose(centre, 2.5 * chair.size, 0.7, 0.35, 0.0, chair.up_axis)
-    true_pose = turned_about(upright, centre, cv2.Rodrigues(np.radians([0.0, 0.0, 150.0]))[0])
+    chair, _, true_pose = _chair_turned(repo, 0.7, 0.35, [0.0, 0.0, 150.0])
+    K = K_256
     photo = flat_shaded(chair.outline_vertices, chair.outline_faces, true_pose, K, 256)
     ys, xs = np.nonzero(photo[..., 0] > 20)
-    prob_map = silhouette_cells(chair.outline_vertices, chair.outline_faces, K, true_pose,
-                                256, 16)
+    prob_map = _mask_of(chair, true_pose)
     features = PhotoFeatures(np.zeros((0, 2)), np.zeros((0, 4)), np.zeros(0), np.zeros(4),
                              16.0, 0.0, prob_map, K, 256, crop=photo,
                              box=(xs.min(), ys.min(), xs.max(), ys.max()))

@@ -39,6 +39,12 @@ class ObjectRepository:
     size: float  # bounding-box diagonal, CAD units
     up_axis: str
 
+    def outline_centre(self) -> np.ndarray:
+        """(3,) the centre of the outline mesh's bounding box, object frame (0 without one)."""
+        if len(self.outline_vertices) == 0:
+            return np.zeros(3)
+        return (self.outline_vertices.min(axis=0) + self.outline_vertices.max(axis=0)) / 2
+
     def coarse_outline(self, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
         """The outline mesh coarsened to at most max_faces (geometry.silhouette.clustered_mesh)
         for pose fits, computed once per object and kept: every photo asks for it again."""
@@ -70,10 +76,8 @@ class ObjectRepository:
         kept = self.__dict__.setdefault("_edge_templates", {})
         key = (max_faces, occluder_faces, views, points)
         if key not in kept:
-            vertices = self.outline_vertices
-            centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
-            kept[key] = edge_templates(self.outline_edges(max_faces, occluder_faces), centre,
-                                       self.size, views, points)
+            kept[key] = edge_templates(self.outline_edges(max_faces, occluder_faces),
+                                       self.outline_centre(), self.size, views, points)
         return kept[key]
 
 

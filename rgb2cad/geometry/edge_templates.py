@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from rgb2cad.geometry.edges import MeshEdges, visible_edge_samples
@@ -23,6 +24,9 @@ from rgb2cad.geometry.edges import MeshEdges, visible_edge_samples
 
 def sphere_directions(count: int) -> np.ndarray:
     """(count, 3) unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    # The mirror image (y -> -y) of pipeline.export.fibonacci_directions, which picks the
+    # repository views; the templates' figures were measured on this one, and the mirror
+    # scores differently by chance (0.806 against 0.824 on the demo's 108 views).
     k = np.arange(count) + 0.5
     z = 1.0 - 2.0 * k / count
     azimuth = np.pi * (1.0 + 5.0 ** 0.5) * k
@@ -45,12 +49,10 @@ def rotation_onto(ray: np.ndarray) -> np.ndarray:
     """(3, 3) the smallest rotation that takes the optical axis (0, 0, 1) onto `ray` (3,)."""
     r = ray / np.linalg.norm(ray)
     axis = np.cross([0.0, 0.0, 1.0], r)
-    s, c = np.linalg.norm(axis), r[2]
-    if s < 1e-12:
+    length = np.linalg.norm(axis)
+    if length < 1e-12:
         return np.eye(3)
-    k = axis / s
-    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * cross + (1 - c) * cross @ cross
+    return cv2.Rodrigues(axis / length * np.arctan2(length, r[2]))[0]
 
 
 @dataclass(frozen=True)
@@ -122,7 +124,10 @@ def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
     gradient, averaged over the template's points. At most one match per view. Views are
     scored `chunk` at a time, which bounds the memory and runs faster than all at once."""
     angles = np.arange(rolls) * 2 * np.pi / rolls
-    parts = [_score_views(field, templates.points[i:i + chunk], templates.normals[i:i + chunk],
+    distance = field.distance.reshape(-1)
+    gradient = field.gradient.reshape(-1, 2).astype(np.float32, copy=False)
+    parts = [_score_views(distance, gradient, field.distance.shape,
+                          templates.points[i:i + chunk], templates.normals[i:i + chunk],
                           angles, box, K, tau_px)
              for i in range(0, len(templates.points), chunk)]
     # (V, R) scores, (V, R) scales, (V, R, 2) offsets
@@ -136,10 +141,12 @@ def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
             for i in order]
 
 
-def _score_views(field, points: np.ndarray, normals: np.ndarray, angles: np.ndarray,
-                 box: tuple, K: np.ndarray, tau_px: float):
+def _score_views(distance: np.ndarray, gradient: np.ndarray, shape: tuple[int, int],
+                 points: np.ndarray, normals: np.ndarray, angles: np.ndarray, box: tuple,
+                 K: np.ndarray, tau_px: float):
     """Scores (V, R), scales (V, R) and offsets (V, R, 2) of views' points and normals
-    (V, P, 2) at every roll of `angles` (R,), for match_templates."""
+    (V, P, 2) at every roll of `angles` (R,), for match_templates; `distance` (H x W,) and
+    `gradient` (H x W, 2) are the edge field's, flattened, of an image of `shape` (H, W)."""
     c = np.cos(angles).astype(np.float32)[:, None]  # (R, 1)
     s = np.sin(angles).astype(np.float32)[:, None]
     px, py = points[:, None, :, 0], points[:, None, :, 1]  # (V, 1, P)
@@ -153,11 +160,10 @@ def _score_views(field, points: np.ndarray, normals: np.ndarray, angles: np.ndar
     offset_y = (y0 + y1) / 2 - scale * (low_y + high_y) / 2 * fy
     col = np.rint(x * (scale * fx)[..., None] + offset_x[..., None]).astype(np.int32)
     row = np.rint(y * (scale * fy)[..., None] + offset_y[..., None]).astype(np.int32)
-    h, w = field.distance.shape
+    h, w = shape
     inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
     flat = np.where(inside, row * w + col, 0)
-    d = field.distance.reshape(-1)[flat]
-    gradient = field.gradient.reshape(-1, 2).astype(np.float32)
+    d = distance[flat]
     gx, gy = gradient[flat, 0], gradient[flat, 1]
     # |cos| between the photo's gradient and the rolled normal (c nx - s ny, s nx + c ny).
     nx, ny = normals[:, None, :, 0], normals[:, None, :, 1]

@@ -109,7 +109,8 @@ def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarr
     R, t = cam_from_obj[:3, :3], cam_from_obj[:3, 3]
     ends = edges.ends @ R.T + t  # (E, 2, 3)
     if (ends[..., 2] <= 1e-9).any():
-        return (np.zeros((0, 2)), np.zeros((0, 2))) + ((np.zeros((0, 3)),) if with_points else ())
+        empty = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 3)))
+        return empty if with_points else empty[:2]
     normals = edges.normals @ R.T
     centres = edges.centres @ R.T + t
     towards = np.einsum("ij,ij->i", normals, centres) < 0  # (F,)

@@ -39,13 +39,6 @@ def _translation(center) -> np.ndarray:
     return transform
 
 
-def _rotation_z(degrees: float) -> np.ndarray:
-    transform = np.eye(4)
-    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
-    transform[:2, :2] = [[c, -s], [s, c]]
-    return transform
-
-
 def _oriented(mesh, axis: str, center):
     """Turn a z-aligned primitive to `axis` and move it to `center`."""
     rotations = {
@@ -131,12 +124,14 @@ def hammer():
 
 
 def wrench():
+    import trimesh
+
     # The open jaw is turned 15 degrees in the plane, as on a real open-end wrench: a flat
     # wrench with a straight jaw looks the same after a half turn about its handle.
     jaw = [_box((0.012, 0.034, 0.01), (-0.106, 0, 0.005)),
            _box((0.026, 0.01, 0.01), (-0.125, 0.012, 0.005)),
            _box((0.026, 0.01, 0.01), (-0.125, -0.012, 0.005))]
-    turn = _translation((-0.1, 0, 0)) @ _rotation_z(15.0) @ _translation((0.1, 0, 0))
+    turn = trimesh.transformations.rotation_matrix(np.radians(15.0), (0, 0, 1), (-0.1, 0, 0))
     for part in jaw:
         part.apply_transform(turn)
     return [

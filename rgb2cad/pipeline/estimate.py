@@ -286,13 +286,6 @@ def pose_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.n
             * descriptor_fit(features, repo, cam_from_obj))
 
 
-def model_centre(repo: ObjectRepository) -> np.ndarray:
-    """(3,) the centre of the outline mesh's bounding box, in the object frame."""
-    if len(repo.outline_vertices) == 0:
-        return np.zeros(3)
-    return (repo.outline_vertices.min(axis=0) + repo.outline_vertices.max(axis=0)) / 2
-
-
 def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
                       centre: np.ndarray) -> list[np.ndarray]:
     """The rotation of every repository view, placed with the object point `centre` (3,) on
@@ -310,8 +303,9 @@ def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
 
 def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
                         config: EstimateConfig) -> list:
-    """The poses of the template_candidates best edge templates on the photo (EstimateConfig),
-    best first; none without a box or an edge field."""
+    """The template_candidates best distinct edge templates on the photo (EstimateConfig) as
+    candidates, best first, their fit the template's score; none without a box or an edge
+    field."""
     if config.template_candidates <= 0 or features.box is None or features.edge_field is None:
         return []
     templates = repo.edge_templates(config.edge_faces, config.fit_faces, config.template_views,
@@ -320,15 +314,15 @@ def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
     found = match_templates(features.edge_field, templates, features.K_crop, features.box,
                             config.template_rolls, config.edge_tau_px[0],
                             4 * config.template_candidates)
-    poses = [_Candidate(template_pose(templates, m, features.K_crop), m.score) for m in found]
-    return [c.cam_from_obj for c in distinct_candidates(poses, config.template_candidates)]
+    return distinct_candidates([_Candidate(template_pose(templates, m, features.K_crop), m.score)
+                                for m in found], config.template_candidates)
 
 
 def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
                 candidates: list, centre: np.ndarray, config: EstimateConfig,
                 templated: list = ()) -> list:
     """The edge stage of the pose search (EstimateConfig.edge_candidates): candidates (best
-    first) and the `templated` poses searched again for the agreement with the model's
+    first) and the `templated` candidates searched again for the agreement with the model's
     `edges` x pose_fit ** edge_fit_power; returns the refined ones, their fit the sharp
     stage's score."""
     tolerance = 0.03 * repo.size  # depth of a hidden edge behind the surface seen
@@ -340,8 +334,7 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
 
     broad, sharp = scorer(config.edge_tau_px[0]), scorer(config.edge_tau_px[1])
     pool = distinct_candidates(candidates, config.edge_candidates)
-    pool = distinct_candidates(pool + [_Candidate(p, 0.0) for p in templated], len(pool)
-                               + len(templated))
+    pool = distinct_candidates(pool + list(templated), len(pool) + len(templated))
     starts = [c.cam_from_obj for c in pool]
     if config.edge_icp > 0:
         starts = [align_edges(features.edge_field, edges, features.K_crop, p, tolerance,
@@ -401,9 +394,10 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
                      config: EstimateConfig) -> dict:
     """RANSAC + PnP on each (query, repository) hypothesis (the first with `iterations`, the
     others with `hypothesis_iterations`); with verify, the pose search (EstimateConfig) adds
-    its candidates, and on a colour photo the edge search (edge_search) replaces them by its
-    refined ones. The winner (with verify the best fit: pose_fit, times the edge agreement
-    after the edge search; else the most inliers; ties go to the most inliers) as a dict with
+    its candidates, and on a colour photo the edge search (edge_search, with the edge
+    templates' candidates) replaces them by its refined ones. The winner (with verify the
+    best fit: pose_fit, or the edge search's score after it; else the most inliers; ties go
+    to the most inliers) as a dict with
     ok, cam_from_obj, inliers, matches, fit, score, reason, inlier_pixels. A searched pose's
     inliers are those of all hypotheses' matches that it reprojects within the RANSAC
     threshold."""
@@ -424,7 +418,7 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
         candidates.append(_Candidate(result.cam_from_obj, fit, q, result.inliers))
     searching = (config.verify and config.search_candidates > 0
                  and features.prob_map is not None and len(repo.outline_faces) > 0)
-    centre = model_centre(repo)
+    centre = repo.outline_centre()
     if searching:
         candidates += [_Candidate(p, pose_fit(features, repo, p))
                        for p in placed_view_poses(features, repo, centre)]
