@@ -322,6 +322,13 @@ def test_descriptor_fit_is_one_where_the_photo_shows_the_models_descriptors(repo
     turned = look_at_pose(centre, float(np.linalg.norm(pose[:3, 3])), 2.0, -0.5, 0.0,
                           chair.up_axis)
     assert descriptor_fit(features, chair, turned) < 0.5
+    # A view at the same pose without keypoints (a thin part seen end-on leaves none) is
+    # passed over for the nearest view that has them, instead of scoring the pose 0.
+    with_empty = dataclasses.replace(
+        chair, view=chair.view + 1,
+        view_cam_from_obj=np.concatenate([pose[None], chair.view_cam_from_obj]))
+    features.view_similarity.clear()
+    assert abs(descriptor_fit(features, with_empty, pose) - 1.0) < 1e-3
 
 
 def test_edge_templates_find_a_photo_turned_far_about_the_optical_axis(repo):

@@ -252,16 +252,19 @@ def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository,
 def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
                    cam_from_obj: np.ndarray) -> float:
     """How well the photo's descriptors agree with the model's at a pose: the keypoints of the
-    repository view nearest the pose, projected into the photo's cells, against the
-    descriptors there; the mean similarity (points off the grid count 0), at least 0.
-    1 where there is no map."""
+    repository view nearest the pose (of those with keypoints), projected into the photo's
+    cells, against the descriptors there; the mean similarity (points off the grid count 0),
+    at least 0. 1 where there is no map."""
     if features.desc_map is None or len(repo.view_cam_from_obj) == 0:
         return 1.0
-    nearest = int(np.argmin(geodesic_distances(cam_from_obj[:3, :3],
-                                               repo.view_cam_from_obj[:, :3, :3])))
-    sel = np.flatnonzero(repo.view == nearest)
-    if len(sel) == 0:
+    # The nearest view with keypoints: a thin part seen end-on may leave a view none, and
+    # a pose near it would score 0 however well it fits.
+    described = np.bincount(repo.view, minlength=len(repo.view_cam_from_obj)) > 0
+    if not described.any():
         return 0.0
+    distance = geodesic_distances(cam_from_obj[:3, :3], repo.view_cam_from_obj[:, :3, :3])
+    nearest = int(np.argmin(np.where(described, distance, np.inf)))
+    sel = np.flatnonzero(repo.view == nearest)
     h, w = features.desc_map.shape[:2]
     key = (repo.object_id, nearest)
     if key not in features.view_similarity:
