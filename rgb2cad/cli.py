@@ -299,7 +299,12 @@ def _images(paths: tuple[Path, ...]) -> list[Path]:
               help='JSON file with "cam_K" (9 numbers, row-major).')
 @click.option("--focal-mm", type=float, help="Focal length, mm (with --sensor-mm).")
 @click.option("--sensor-mm", type=float, help="Sensor width, mm (with --focal-mm).")
-@click.option("--bbox", help="The object's box x0,y0,x1,y1 in pixels; default the whole image.")
+@click.option("--bbox", help="The object's box x0,y0,x1,y1 in pixels; default: located in "
+              "the photo (see --locate).")
+@click.option("--locate/--no-locate", default=True, show_default=True,
+              help="Without --bbox, find the object's box first (the keypoint map of the whole "
+              "photo, tightened by GrabCut) and report it as located_bbox; --no-locate crops "
+              "the whole image instead.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Also write every result to this .json or .h5 file.")
 @click.option("--viz", "viz_dir", type=click.Path(file_okay=False, path_type=Path),
@@ -310,13 +315,15 @@ def _images(paths: tuple[Path, ...]) -> list[Path]:
 @click.option("--device", default="cpu", show_default=True)
 @click.pass_context
 def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_mm, sensor_mm,
-             bbox, out_path, viz_dir, size, view_hypotheses, verify, search_candidates,
-             edge_candidates, template_candidates, device) -> None:
+             bbox, locate, out_path, viz_dir, size, view_hypotheses, verify,
+             search_candidates, edge_candidates, template_candidates, device) -> None:
     """Estimate the object's pose in photos (files or folders of images).
 
     Prints one JSON line per image: image, object_id, R (rows), t (CAD units), azimuth,
     elevation, inplane (radians), inliers, fit (0..1, how well the pose fits the photo), ok
-    (false with a reason when no pose was found).
+    (false with a reason when no pose was found), and located_bbox where the object's box was
+    located (no --bbox). A box from a detector, where there is one, is better: on the demo's
+    views the true boxes give 0.80 Acc_pi/6, located ones 0.57, the whole image 0.46.
     An unreadable image is reported by name and the batch goes on. Needs no Blender.
     """
     import json as json_module
@@ -348,7 +355,7 @@ def estimate(ctx, images, repo_path, run_dir, object_id, K_text, camera, focal_m
     config = EstimateConfig(size=size, view_hypotheses=view_hypotheses, verify=verify,
                             search_candidates=search_candidates,
                             edge_candidates=edge_candidates,
-                            template_candidates=template_candidates)
+                            template_candidates=template_candidates, locate=locate)
     records, failures = [], 0
     for path in _images(images):
         try:

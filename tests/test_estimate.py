@@ -111,6 +111,7 @@ def test_estimate_and_evaluate_on_held_out_colour_views(train_cache, tiny_run, r
     with h5py.File(tmp_path / "res.h5", "r") as f:
         assert f["R"].shape == (1, 3, 3) and f["object_id"][0].decode() == record["object_id"]
         assert f["fit"][0] == record["fit"]
+        assert np.isnan(f["located_bbox"][0]).all()  # the box was given
 
     out, report = tmp_path / "eval", tmp_path / "report"
     result = runner.invoke(cli, ["-q", "evaluate", "--dataset", f"views:{data}", "--repo",
@@ -141,6 +142,12 @@ def test_bad_inputs_are_one_line_and_the_batch_goes_on(train_cache, tiny_run, re
     assert not lines[0]["ok"] and "unreadable image" in lines[0]["reason"]
     assert lines[1]["object_id"] in ("chair", "mug")
     assert "broken.png: unreadable image" in result.stderr
+    # Without a box the object is located first, where the keypoint map shows it.
+    if "located_bbox" in lines[1]:
+        x0, y0, x1, y1 = lines[1]["located_bbox"]
+        assert 0 <= x0 < x1 <= 63 and 0 <= y0 < y1 <= 63
+    result = runner.invoke(cli, [*base, str(good), "--no-locate"])
+    assert result.exit_code == 0 and "located_bbox" not in json.loads(result.stdout)
 
     result = runner.invoke(cli, [*base, str(good), "--bbox", "500,500,600,600"])
     assert result.exit_code == 1 and "outside" in json.loads(result.stdout)["reason"]

@@ -34,6 +34,7 @@ from rgb2cad.geometry.viewpoint import angles_from_rotation, geodesic_distances
 from rgb2cad.model.augment import scale_crop_matrix, warp
 from rgb2cad.model.checkpoint import LoadedModel
 from rgb2cad.model.encoding import encode_depth, encode_rgb
+from rgb2cad.pipeline.locate import grabcut_box, keypoint_map_box
 from rgb2cad.pipeline.matching import match_descriptors, voted_views
 
 log = logging.getLogger(__name__)
@@ -98,6 +99,11 @@ class EstimateConfig:
     template_views: int = 400
     template_rolls: int = 72
     template_points: int = 96
+    # A colour photo without a box: locate the object first (pipeline.locate), from the
+    # keypoint map of the whole photo tightened by GrabCut, and crop around that box. On the
+    # demo's 108 views it raised Acc_pi/6 from 0.46 (the whole image) to 0.57; their true
+    # boxes give 0.80.
+    locate: bool = True
 
 
 @dataclass
@@ -204,6 +210,15 @@ def _box_in_crop(bbox: tuple | None, crop_from_image: np.ndarray) -> tuple | Non
     corners = crop_from_image @ np.array([[x0, x1], [y0, y1], [1.0, 1.0]])
     return (float(corners[0, 0]), float(corners[1, 0]), float(corners[0, 1]),
             float(corners[1, 1]))
+
+
+def locate_object(features: PhotoFeatures, image: np.ndarray, K: np.ndarray) -> tuple | None:
+    """The object's box (x0, y0, x1, y1) in a colour photo (H, W, 3) with intrinsics K (3, 3)
+    from its features without a box: the keypoint map's largest blob, tightened by GrabCut;
+    None where the map shows no keypoint."""
+    crop_from_image = features.K_crop @ np.linalg.inv(K)
+    coarse = keypoint_map_box(features.prob_map, crop_from_image, features.input_size)
+    return None if coarse is None else grabcut_box(image, coarse)
 
 
 def match_object(features: PhotoFeatures, repo: ObjectRepository,
@@ -476,13 +491,22 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                    repos: dict[str, ObjectRepository], bbox: tuple | None = None,
                    config: EstimateConfig = EstimateConfig()) -> dict:
     """Pose of the best-matching object (most inliers) of `repos` in one photo (H, W, 3)
-    (or depth map (H, W), see photo_features).
+    (or depth map (H, W), see photo_features). Without a bbox a colour photo's object is
+    located first (EstimateConfig.locate).
 
     Returns a JSON-ready dict: object_id, R (3x3 rows), t, azimuth, elevation, inplane
     (radians, docs/conventions.md), inliers, matches, fit (the verification's agreement,
-    0..1; 1 without verify), ok (and reason), runner_up, timings.
+    0..1; 1 without verify), ok (and reason), runner_up, timings, and located_bbox (the
+    located box, where one was located).
     """
     features = photo_features(model, image, K, bbox, config)
+    located = None
+    if bbox is None and config.locate and image.ndim == 3:
+        located = locate_object(features, image, K)
+        if located is not None:
+            seconds = features.seconds
+            features = photo_features(model, image, K, located, config)
+            features.seconds += seconds
     matched = [match_object(features, repo, config) for repo in repos.values()]
     matched.sort(key=lambda m: m["score"], reverse=True)
     # PnP for the best-matching few only: a catalogue of 100 costs 100 matchings, not 100 PnPs.
@@ -500,6 +524,8 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                     "matching": sum(m["seconds_matching"] for m in matched),
                     "pnp": sum(r["seconds_pnp"] for r in results)},
     }
+    if located is not None:
+        record["located_bbox"] = [round(v, 1) for v in located]
     if not best["ok"]:
         record["reason"] = best["reason"]
     if len(results) > 1:

@@ -44,3 +44,6 @@ def write_results(path: Path, records: list[dict]) -> None:
         f.create_dataset("fit", data=np.array([r.get("fit", np.nan) for r in records],
                                               dtype=np.float64))
         f.create_dataset("reason", data=[r.get("reason", "") for r in records], dtype=text)
+        f.create_dataset("located_bbox", data=np.array(
+            [r.get("located_bbox", [np.nan] * 4) for r in records], dtype=np.float64)
+            .reshape(n, 4))

@@ -1,0 +1,41 @@
+"""Locating the object in a photo without a box: known answers."""
+
+import cv2
+import numpy as np
+
+from rgb2cad.pipeline.estimate import EstimateConfig, crop_matrix
+from rgb2cad.pipeline.locate import grabcut_box, keypoint_map_box
+
+
+def _map_with_blobs() -> np.ndarray:
+    prob = np.zeros((16, 16))
+    prob[4:8, 5:10] = 0.9  # the object: rows 4-7, columns 5-9
+    prob[12, 1] = 0.8  # a stray cell elsewhere
+    prob[0, 15] = 0.4  # below the threshold
+    return prob
+
+
+def test_keypoint_map_box_maps_the_largest_blob_back_to_the_image():
+    # A 256 px image seen whole at 256 px: the input is the image, a cell 16 px.
+    crop_from_image = crop_matrix(256, 256, None, EstimateConfig(size=256))
+    assert np.allclose(crop_from_image, np.eye(3))
+    box = keypoint_map_box(_map_with_blobs(), crop_from_image, 256)
+    assert np.allclose(box, (5 * 16 - 0.5, 4 * 16 - 0.5, 10 * 16 - 0.5, 8 * 16 - 0.5))
+    # A 512 px image: every input pixel covers two image pixels.
+    box = keypoint_map_box(_map_with_blobs(), crop_matrix(512, 512, None, EstimateConfig()), 256)
+    assert np.allclose(box, (159.5, 127.5, 319.5, 255.5))
+    assert keypoint_map_box(np.full((16, 16), 0.3), np.eye(3), 256) is None
+
+
+def test_grabcut_tightens_a_coarse_box_to_the_object():
+    rng = np.random.default_rng(0)
+    image = rng.integers(60, 200, (240, 320, 3), dtype=np.uint8)  # a busy background
+    image = cv2.GaussianBlur(image, (0, 0), 2.0)
+    cv2.circle(image, (150, 120), 40, (230, 40, 30), -1)  # the object: x 110-190, y 80-160
+    cv2.rectangle(image, (10, 10), (40, 40), (230, 40, 30), -1)  # clutter outside the box
+    x0, y0, x1, y1 = grabcut_box(image, (95.0, 70.0, 200.0, 175.0))
+    assert max(abs(x0 - 110), abs(y0 - 80), abs(x1 - 190), abs(y1 - 160)) <= 2
+    # The same box again (GrabCut's colour models are seeded).
+    assert grabcut_box(image, (95.0, 70.0, 200.0, 175.0)) == (x0, y0, x1, y1)
+    # A box too small to cut is returned as it is.
+    assert grabcut_box(image, (5.0, 5.0, 6.0, 6.0)) == (5.0, 5.0, 6.0, 6.0)
