@@ -66,9 +66,9 @@ def _hypothesis_options(command):
         "--edge-candidates", type=click.IntRange(min=0), default=6, show_default=True,
         help="With the search, on colour photos: this many best-fitting distinct candidates, "
              "aligned by edge ICP, are searched again for the square root of the fit times the "
-             "agreement of the model's visible contour and crease edges with the photo's "
-             "edges (20 scores each, then the 3 best 40 more); 0 switches the edge search "
-             "off.")(command)
+             "evidence of the photo's edges, against chance, at the model's visible contour "
+             "and crease edges (20 scores each, then the 3 best 40 more); 0 switches the edge "
+             "search off.")(command)
     command = click.option(
         "--search-candidates", type=click.IntRange(min=0), default=3, show_default=True,
         help="With --verify: the repository views' rotations, placed on the keypoint map, join "

@@ -5,8 +5,12 @@ import trimesh
 from drawing import flat_shaded
 
 from rgb2cad.geometry.edges import (
+    EdgeField,
     align_edges,
+    chance_agreement,
     edge_agreement,
+    edge_evidence,
+    edge_log_likelihood_ratio,
     mesh_edges,
     photo_edge_field,
     visible_edge_samples,
@@ -82,3 +86,55 @@ def test_edge_icp_brings_a_pose_off_by_7_degrees_and_8_px_back():
     assert np.abs(aligned[:2, 3] - true[:2, 3]).max() < 0.02  # under 1 px across the view
     assert edge_agreement(field, edges, K, aligned, 0.05) > 0.9 * edge_agreement(
         field, edges, K, true, 0.05)
+
+
+def _turned_cube_pose() -> np.ndarray:
+    pose = _pose(4.0)
+    pose[:3, :3] = trimesh.transformations.rotation_matrix(0.5, (1, 1, 0))[:3, :3]
+    return pose
+
+
+def test_contour_points_are_told_from_crease_points():
+    edges = mesh_edges(*_cube())
+    uv, _, contour = visible_edge_samples(edges, K, _pose(5.0), 128, 0.05, with_contour=True)
+    assert len(contour) == len(uv) and contour.all()  # head on: the square is the outline
+    turned = _turned_cube_pose()
+    uv, _, contour = visible_edge_samples(edges, K, turned, 128, 0.05, with_contour=True)
+    assert np.allclose(uv, visible_edge_samples(edges, K, turned, 128, 0.05)[0])
+    assert contour.any() and not contour.all()  # three faces seen meet at creases
+
+
+def test_chance_agreement_is_0_without_edges_and_2_over_pi_on_them():
+    blank = photo_edge_field(np.zeros((32, 32, 3), np.uint8))
+    assert np.allclose(chance_agreement(blank, 2.0), 0.0)
+    everywhere = EdgeField(np.zeros((32, 32), np.float32), np.zeros((32, 32, 2)),
+                           np.zeros((32, 32, 2)))
+    assert np.allclose(chance_agreement(everywhere, 2.0), 2 / np.pi)
+
+
+def test_log_likelihood_ratio_rewards_weak_creases_that_show():
+    assert np.isclose(edge_log_likelihood_ratio(np.array([1.0]), np.array([0.1]),
+                                                np.array([True])), np.log(0.9 / 0.1))
+    assert np.isclose(edge_log_likelihood_ratio(np.array([0.0]), np.array([0.1]),
+                                                np.array([False])), np.log(0.5 / 0.9))
+    # Pose A shows the outline and 50 weak creases of which half show; pose B hides them.
+    chance = np.full(150, 0.1)
+    a = np.r_[np.ones(100), np.ones(25), np.zeros(25)]
+    contour = np.r_[np.ones(100, bool), np.zeros(50, bool)]
+    b = np.ones(100)
+    assert a.mean() < b.mean()  # the mean agreement prefers B
+    assert edge_log_likelihood_ratio(a, chance, contour) \
+        > edge_log_likelihood_ratio(b, chance[:100], contour[:100])
+
+
+def test_the_true_pose_is_evidence_and_a_shifted_one_is_not():
+    vertices, faces = _cube()
+    true = _turned_cube_pose()
+    field = photo_edge_field(_photo_of(vertices, faces, true))
+    edges = mesh_edges(vertices, faces)
+    chance = chance_agreement(field, 2.0)
+    shifted = true.copy()
+    shifted[:2, 3] += 0.15
+    at_truth = edge_evidence(field, edges, K, true, 0.05, 2.0, chance, 100.0)
+    assert at_truth > 0 > edge_evidence(field, edges, K, shifted, 0.05, 2.0, chance, 100.0)
+    assert edge_evidence(field, edges, K, _pose(-4.0), 0.05, 2.0, chance, 100.0) == -np.inf

@@ -7,6 +7,8 @@ orientation, a sharp test of a pose where a silhouette on the 16 x 16 cell grid 
     edges = mesh_edges(vertices, faces)                 # once per model
     field = photo_edge_field(crop_rgb)                  # once per photo crop
     score = edge_agreement(field, edges, K, cam_from_obj, depth_tolerance)
+    llr = edge_evidence(field, edges, K, cam_from_obj, depth_tolerance, tau_px,
+                        chance_agreement(field, tau_px), norm_points)
 """
 
 from __future__ import annotations
@@ -96,7 +98,8 @@ def photo_edge_field(rgb: np.ndarray, low: float = 30.0, high: float = 90.0,
 
 def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray, size: int,
                          depth_tolerance: float, step_px: float = 2.0,
-                         raster_scale: int = 4, with_points: bool = False):
+                         raster_scale: int = 4, with_points: bool = False,
+                         with_contour: bool = False):
     """Points along the model's visible contour and crease edges at a pose, in the image
     (side `size` px, intrinsics K (3, 3)), every step_px.
 
@@ -104,21 +107,24 @@ def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarr
     face towards the camera, the other away or missing). A point is visible unless a z-buffer
     of side size / raster_scale holds something nearer than depth_tolerance (CAD units).
     Returns (uv (S, 2) px, direction (S, 2) unit image direction of each point's edge), and
-    with_points their camera-frame points (S, 3) too.
+    with_points their camera-frame points (S, 3) too, and with_contour (last) whether each
+    lies on the contour (S,) bool (else on a crease).
     """
     R, t = cam_from_obj[:3, :3], cam_from_obj[:3, 3]
     ends = edges.ends @ R.T + t  # (E, 2, 3)
     if (ends[..., 2] <= 1e-9).any():
-        empty = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 3)))
-        return empty if with_points else empty[:2]
+        empty = (np.zeros((0, 2)), np.zeros((0, 2)))
+        empty += (np.zeros((0, 3)),) if with_points else ()
+        return empty + ((np.zeros(0, bool),) if with_contour else ())
     normals = edges.normals @ R.T
     centres = edges.centres @ R.T + t
     towards = np.einsum("ij,ij->i", normals, centres) < 0  # (F,)
     first, second = edges.faces[:, 0], edges.faces[:, 1]
     a = towards[first]
     b = np.where(second >= 0, towards[np.maximum(second, 0)], False)
-    drawn = (edges.crease & (a | b)) | (a != b)
-    ends = ends[drawn]
+    contour = a != b
+    drawn = (edges.crease & (a | b)) | contour
+    ends, contour = ends[drawn], contour[drawn]
     uvw = ends @ K.T
     uv = uvw[..., :2] / uvw[..., 2:]  # (E', 2, 2)
     length = np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1)
@@ -142,9 +148,9 @@ def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarr
     z_there = np.zeros(len(uv_s))
     z_there[inside] = zbuf[cell[inside, 1], cell[inside, 0]]
     visible = inside & ((z_there == 0) | (points[:, 2] <= z_there + depth_tolerance))
-    if with_points:
-        return uv_s[visible], direction[visible], points[visible]
-    return uv_s[visible], direction[visible]
+    out = (uv_s[visible], direction[visible])
+    out += (points[visible],) if with_points else ()
+    return out + ((contour[edge][visible],) if with_contour else ())
 
 
 def edge_agreement(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray,
@@ -160,6 +166,48 @@ def edge_agreement(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_o
     normal = _normals(direction[inside])
     agree = np.exp(-0.5 * (d / tau_px) ** 2) * np.abs((g * normal).sum(axis=1))
     return float(agree.sum() / len(uv))
+
+
+def chance_agreement(field: EdgeField, tau_px: float, window_px: int = 15) -> np.ndarray:
+    """(H, W) the agreement (edge_agreement's, per point) that an edge point of random
+    direction would find at each pixel: the mean of exp(-d^2 / 2 tau^2) over a window_px
+    square around it, times 2 / pi (the mean |cos| of a random angle)."""
+    near = np.exp(-0.5 * (np.minimum(field.distance, 1e3) / tau_px) ** 2).astype(np.float32)
+    return cv2.blur(near, (window_px, window_px)) * (2.0 / np.pi)
+
+
+def edge_log_likelihood_ratio(agree: np.ndarray, chance: np.ndarray, contour: np.ndarray,
+                              p_contour: float = 0.9, p_crease: float = 0.5) -> float:
+    """Sum over edge points (S,) of the log-likelihood ratio of their agreement `agree` in
+    [0, 1] under the pose against chance: a log(p / c) + (1 - a) log((1 - p) / (1 - c)), with
+    p the share of a contour's (p_contour) or a crease's (p_crease) points that show in a
+    photo and c the chance agreement there (clipped to 0.02-0.8). A point that agrees where
+    edges are rare adds much; a crease that does not show costs little, a contour more."""
+    c = np.clip(chance, 0.02, 0.8)
+    p = np.where(contour, p_contour, p_crease)
+    return float((agree * np.log(p / c) + (1 - agree) * np.log((1 - p) / (1 - c))).sum())
+
+
+def edge_evidence(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray,
+                  depth_tolerance: float, tau_px: float, chance: np.ndarray, norm_points: float,
+                  p_contour: float = 0.9, p_crease: float = 0.5) -> float:
+    """The photo's edges as evidence for a pose: edge_log_likelihood_ratio of the model's
+    visible edge points (their agreement as in edge_agreement; points off the image agree 0
+    with chance 0.1) over norm_points, a count that does not depend on the pose (the mean
+    agreement favours a pose that hides edges which show weakly); -inf with no visible
+    edge. `chance` is chance_agreement(field, tau_px)."""
+    size = field.distance.shape[0]
+    uv, direction, contour = visible_edge_samples(edges, K, cam_from_obj, size,
+                                                  depth_tolerance, with_contour=True)
+    if len(uv) == 0:
+        return -np.inf
+    inside, d, g, _ = _field_at(field, uv)
+    agree, c = np.zeros(len(uv)), np.full(len(uv), 0.1)
+    agree[inside] = np.exp(-0.5 * (d / tau_px) ** 2) * np.abs(
+        (g * _normals(direction[inside])).sum(axis=1))
+    pixel = np.round(uv[inside]).astype(np.int64)
+    c[inside] = chance[pixel[:, 1], pixel[:, 0]]
+    return edge_log_likelihood_ratio(agree, c, contour, p_contour, p_crease) / norm_points
 
 
 def _field_at(field: EdgeField, uv: np.ndarray):

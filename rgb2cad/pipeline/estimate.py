@@ -24,7 +24,9 @@ from rgb2cad.geometry.edges import (
     EdgeField,
     MeshEdges,
     align_edges,
+    chance_agreement,
     edge_agreement,
+    edge_evidence,
     photo_edge_field,
 )
 from rgb2cad.geometry.pnp import solve_pnp_ransac
@@ -90,6 +92,14 @@ class EstimateConfig:
     # keypoint map and descriptors are coarse on thin objects, where at 1 they outvoted the
     # edges (the demo's wrench: a fit of 0.1 at the true pose against 0.5 at a wrong one).
     edge_fit_power: float = 0.5
+    # The edge search's agreement: "evidence" (geometry.edges.edge_evidence), the
+    # log-likelihood ratio of the photo's edges at the model's against chance, over the
+    # object box's perimeter, through a logistic; "mean", the mean agreement over the
+    # model's visible edge points, which favours a pose that hides weakly showing creases
+    # (a bed seen from below, a mug's handle behind it). edge_show is the share of contour
+    # and of crease points assumed to show in a photo.
+    edge_score: str = "evidence"
+    edge_show: tuple[float, float] = (0.9, 0.5)
     # With the edge search, edge templates (beyond the paper, geometry.edge_templates): the
     # model's edges from template_views directions over the sphere, each at template_rolls
     # turns, fitted to the photo's object box and scored on its edges; the
@@ -341,14 +351,28 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                 templated: list = ()) -> list:
     """The edge stage of the pose search (EstimateConfig.edge_candidates): candidates (best
     first) and the `templated` candidates searched again for the agreement with the model's
-    `edges` x pose_fit ** edge_fit_power; returns the refined ones, their fit the sharp
-    stage's score."""
+    `edges` (EstimateConfig.edge_score) x pose_fit ** edge_fit_power; returns the refined
+    ones, their fit the sharp stage's score."""
     tolerance = 0.03 * repo.size  # depth of a hidden edge behind the surface seen
 
     def scorer(tau_px: float):
-        return lambda pose: (edge_agreement(features.edge_field, edges, features.K_crop, pose,
-                                            tolerance, tau_px)
-                             * pose_fit(features, repo, pose) ** config.edge_fit_power)
+        if config.edge_score == "mean":
+            def agreement(pose):
+                return edge_agreement(features.edge_field, edges, features.K_crop, pose,
+                                      tolerance, tau_px)
+        else:
+            chance = chance_agreement(features.edge_field, tau_px)
+            # Any count that does not depend on the pose ranks alike; the box's perimeter in
+            # 2 px samples keeps the ratio per point near -2..2 for the logistic.
+            x0, y0, x1, y1 = features.box or np.array([1, 1, 3, 3]) * features.input_size / 4
+            norm = ((x1 - x0) + (y1 - y0)) or 1.0
+
+            def agreement(pose):
+                llr = edge_evidence(features.edge_field, edges, features.K_crop, pose,
+                                    tolerance, tau_px, chance, norm, *config.edge_show)
+                return 0.5 * (1.0 + np.tanh(0.5 * llr))  # the logistic, without overflow
+        power = config.edge_fit_power
+        return lambda pose: agreement(pose) * pose_fit(features, repo, pose) ** power
 
     broad, sharp = scorer(config.edge_tau_px[0]), scorer(config.edge_tau_px[1])
     pool = distinct_candidates(candidates, config.edge_candidates)
