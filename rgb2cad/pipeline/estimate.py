@@ -100,6 +100,10 @@ class EstimateConfig:
     # and of crease points assumed to show in a photo.
     edge_score: str = "evidence"
     edge_show: tuple[float, float] = (0.9, 0.5)
+    # Canny's thresholds for the photo's edges: low enough for faint creases, which the
+    # evidence weighs against how often edges lie near by chance (30 / 90, the earlier
+    # ones, missed the shading across many creases).
+    edge_canny: tuple[float, float] = (15.0, 45.0)
     # With the edge search, edge templates (beyond the paper, geometry.edge_templates): the
     # model's edges from template_views directions over the sphere, each at template_rolls
     # turns, fitted to the photo's object box and scored on its edges; the
@@ -135,12 +139,13 @@ class PhotoFeatures:
     view_similarity: dict = field(default_factory=dict)
     crop: np.ndarray | None = None  # (S, S, 3) uint8 the colour network input (none for depth)
     box: tuple | None = None  # (x0, y0, x1, y1) the object's box in the crop, px; None: none
+    edge_canny: tuple[float, float] = (15.0, 45.0)  # Canny's thresholds for edge_field
 
     @cached_property
     def edge_field(self) -> EdgeField | None:
         """The colour crop's edges (geometry.edges), computed when the edge search first asks;
         None for a depth map."""
-        return None if self.crop is None else photo_edge_field(self.crop)
+        return None if self.crop is None else photo_edge_field(self.crop, *self.edge_canny)
 
 
 class EstimateError(ValueError):
@@ -209,7 +214,8 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                          stride / crop_from_image[0, 0], time.perf_counter() - start,
                          out["prob"][0].cpu().numpy(), crop_from_image @ K, config.size,
                          out["desc"][0].permute(1, 2, 0).cpu().numpy(),
-                         crop=None if is_depth else crop, box=_box_in_crop(bbox, crop_from_image))
+                         crop=None if is_depth else crop, box=_box_in_crop(bbox, crop_from_image),
+                         edge_canny=config.edge_canny)
 
 
 def _box_in_crop(bbox: tuple | None, crop_from_image: np.ndarray) -> tuple | None:
