@@ -65,7 +65,7 @@ def _hypothesis_options(command):
     command = click.option(
         "--edge-candidates", type=click.IntRange(min=0), default=6, show_default=True,
         help="With the search, on colour photos: this many best-fitting distinct candidates, "
-             "aligned by edge ICP, are searched again for the square root of the fit times the "
+             "aligned by edge ICP, are searched again for the fit to the power 0.25 times the "
              "evidence of the photo's edges, against chance, at the model's visible contour "
              "and crease edges (20 scores each, then the 3 best 40 more); 0 switches the edge "
              "search off.")(command)

@@ -88,10 +88,12 @@ class EstimateConfig:
     # Each candidate starts the edge search aligned by this many iterations of edge ICP
     # (geometry.edges.align_edges), which moves all six degrees of freedom at once.
     edge_icp: int = 8
-    # The edge search's score is edge agreement x pose_fit ** edge_fit_power: the fit's
+    # The edge search's score is the edges' score x pose_fit ** edge_fit_power: the fit's
     # keypoint map and descriptors are coarse on thin objects, where at 1 they outvoted the
-    # edges (the demo's wrench: a fit of 0.1 at the true pose against 0.5 at a wrong one).
-    edge_fit_power: float = 0.5
+    # edges (the demo's wrench: a fit of 0.1 at the true pose against 0.5 at a wrong one),
+    # and a weakly trained network's fit misleads more (0.25 against 0.5: 0.81 against 0.73
+    # on such a demo model, the same or better on four others).
+    edge_fit_power: float = 0.25
     # The edge search's agreement: "evidence" (geometry.edges.edge_evidence), the
     # log-likelihood ratio of the photo's edges at the model's against chance, over the
     # object box's perimeter, through a logistic; "mean", the mean agreement over the
