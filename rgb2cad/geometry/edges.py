@@ -162,9 +162,7 @@ def edge_agreement(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_o
     uv, direction = visible_edge_samples(edges, K, cam_from_obj, size, depth_tolerance)
     if len(uv) == 0:
         return 0.0
-    inside, d, g, _ = _field_at(field, uv)
-    normal = _normals(direction[inside])
-    agree = np.exp(-0.5 * (d / tau_px) ** 2) * np.abs((g * normal).sum(axis=1))
+    agree, _ = _point_agreement(field, uv, direction, tau_px)
     return float(agree.sum() / len(uv))
 
 
@@ -201,13 +199,23 @@ def edge_evidence(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_ob
                                                   depth_tolerance, with_contour=True)
     if len(uv) == 0:
         return -np.inf
-    inside, d, g, _ = _field_at(field, uv)
-    agree, c = np.zeros(len(uv)), np.full(len(uv), 0.1)
-    agree[inside] = np.exp(-0.5 * (d / tau_px) ** 2) * np.abs(
-        (g * _normals(direction[inside])).sum(axis=1))
+    agree, inside = _point_agreement(field, uv, direction, tau_px)
+    c = np.full(len(uv), 0.1)
     pixel = np.round(uv[inside]).astype(np.int64)
     c[inside] = chance[pixel[:, 1], pixel[:, 0]]
     return edge_log_likelihood_ratio(agree, c, contour, p_contour, p_crease) / norm_points
+
+
+def _point_agreement(field: EdgeField, uv: np.ndarray, direction: np.ndarray,
+                     tau_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each edge point's agreement (S,), exp(-d^2 / 2 tau^2) x |cos| between its edge's
+    normal and the photo's gradient at the nearest photo edge (0 off the image), and which
+    points (S,) bool lie on the image; uv and direction (S, 2) as visible_edge_samples."""
+    inside, d, g, _ = _field_at(field, uv)
+    agree = np.zeros(len(uv))
+    agree[inside] = np.exp(-0.5 * (d / tau_px) ** 2) * np.abs(
+        (g * _normals(direction[inside])).sum(axis=1))
+    return agree, inside
 
 
 def _field_at(field: EdgeField, uv: np.ndarray):

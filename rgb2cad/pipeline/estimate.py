@@ -141,7 +141,7 @@ class PhotoFeatures:
     view_similarity: dict = field(default_factory=dict)
     crop: np.ndarray | None = None  # (S, S, 3) uint8 the colour network input (none for depth)
     box: tuple | None = None  # (x0, y0, x1, y1) the object's box in the crop, px; None: none
-    edge_canny: tuple[float, float] = (15.0, 45.0)  # Canny's thresholds for edge_field
+    edge_canny: tuple[float, float] = EstimateConfig.edge_canny  # Canny's, for edge_field
 
     @cached_property
     def edge_field(self) -> EdgeField | None:

@@ -14,6 +14,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from rgb2cad.pipeline.datasets import bbox_of_mask
+
 Box = tuple[float, float, float, float]  # x0, y0, x1, y1 in image pixels
 
 
@@ -22,16 +24,14 @@ def keypoint_map_box(prob_map: np.ndarray, crop_from_image: np.ndarray, input_si
     """The image box of the largest 8-connected blob of cells of a keypoint map (h, w) that
     score min_score or more; the map covers the network input (input_size px square) that
     crop_from_image (3, 3) maps the image onto. None where no cell scores that much."""
-    blobs, label, stats, _ = cv2.connectedComponentsWithStats(
-        (prob_map >= min_score).astype(np.uint8), connectivity=8)
-    if blobs < 2:
+    cells = _largest_blob_box(prob_map >= min_score)
+    if cells is None:
         return None
-    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    rows, cols = np.nonzero(label == largest)
+    c0, r0, c1, r1 = cells
     stride = input_size / prob_map.shape[1]
     # The blob's outer edges in input pixels (pixel centres at integers), then in the image.
-    edges = np.array([[cols.min() * stride - 0.5, (cols.max() + 1) * stride - 0.5],
-                      [rows.min() * stride - 0.5, (rows.max() + 1) * stride - 0.5],
+    edges = np.array([[c0 * stride - 0.5, (c1 + 1) * stride - 0.5],
+                      [r0 * stride - 0.5, (r1 + 1) * stride - 0.5],
                       [1.0, 1.0]])
     x, y, _ = np.linalg.inv(crop_from_image) @ edges
     return float(x[0]), float(y[0]), float(x[1]), float(y[1])
@@ -56,10 +56,15 @@ def grabcut_box(image: np.ndarray, box: Box, grow: float = 1.2, iterations: int 
     cv2.grabCut(np.ascontiguousarray(image[..., ::-1]), mask,
                 (left, top, right - left, bottom - top), background, foreground, iterations,
                 cv2.GC_INIT_WITH_RECT)
-    object_px = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.uint8)
-    blobs, label, stats, _ = cv2.connectedComponentsWithStats(object_px, connectivity=8)
+    found = _largest_blob_box((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD))
+    return box if found is None else found
+
+
+def _largest_blob_box(mask: np.ndarray) -> Box | None:
+    """The box (x0, y0, x1, y1), pixel indices, of the largest 8-connected blob of a mask
+    (H, W) bool; None where it is empty."""
+    blobs, label, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8),
+                                                              connectivity=8)
     if blobs < 2:
-        return box
-    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    rows, cols = np.nonzero(label == largest)
-    return float(cols.min()), float(rows.min()), float(cols.max()), float(rows.max())
+        return None
+    return bbox_of_mask(label == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])))
