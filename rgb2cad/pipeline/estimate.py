@@ -31,7 +31,8 @@ from rgb2cad.geometry.edges import (
 )
 from rgb2cad.geometry.pnp import solve_pnp_ransac
 from rgb2cad.geometry.pose_search import local_search, place_on_mask
-from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
+from rgb2cad.geometry.region import colour_bins, region_agreement
+from rgb2cad.geometry.silhouette import silhouette_cells, silhouette_mask, soft_iou
 from rgb2cad.geometry.viewpoint import angles_from_rotation, geodesic_distances
 from rgb2cad.model.augment import scale_crop_matrix, warp
 from rgb2cad.model.checkpoint import LoadedModel
@@ -106,6 +107,12 @@ class EstimateConfig:
     # evidence weighs against how often edges lie near by chance (30 / 90, the earlier
     # ones, missed the shading across many creases).
     edge_canny: tuple[float, float] = (15.0, 45.0)
+    # The edge search's score is also times region ** region_power, the region agreement of
+    # the model's silhouette with the photo's colours (geometry.region): edges weigh the
+    # outline's shape, the region whether object or background lies inside it. 0 switches
+    # it off; region_band_px is the width of the rim it compares.
+    region_power: float = 2.0
+    region_band_px: int = 6
     # With the edge search, edge templates (beyond the paper, geometry.edge_templates): the
     # model's edges from template_views directions over the sphere, each at template_rolls
     # turns, fitted to the photo's object box and scored on its edges; the
@@ -148,6 +155,12 @@ class PhotoFeatures:
         """The colour crop's edges (geometry.edges), computed when the edge search first asks;
         None for a depth map."""
         return None if self.crop is None else photo_edge_field(self.crop, *self.edge_canny)
+
+    @cached_property
+    def colour_bins(self) -> np.ndarray | None:
+        """The colour crop's colour bins (geometry.region), for the region agreement; None
+        for a depth map."""
+        return None if self.crop is None else colour_bins(self.crop)
 
 
 class EstimateError(ValueError):
@@ -354,35 +367,57 @@ def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
                                 for m in found], config.template_candidates)
 
 
+def _hidden_edge_depth(repo: ObjectRepository) -> float:
+    """How far behind the surface seen an edge point counts as hidden, CAD units."""
+    return 0.03 * repo.size
+
+
+def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
+                config: EstimateConfig, tau_px: float):
+    """The edge search's score of a pose (4, 4) -> float in [0, 1]: the agreement of the
+    model's `edges` with the photo's (EstimateConfig.edge_score) at tolerance tau_px, times
+    pose_fit ** edge_fit_power, times the region agreement ** region_power on a colour
+    photo."""
+    tolerance = _hidden_edge_depth(repo)
+    if config.edge_score == "mean":
+        def agreement(pose):
+            return edge_agreement(features.edge_field, edges, features.K_crop, pose,
+                                  tolerance, tau_px)
+    else:
+        chance = chance_agreement(features.edge_field, tau_px)
+        # Any count that does not depend on the pose ranks alike; the box's perimeter in
+        # 2 px samples keeps the ratio per point near -2..2 for the logistic.
+        x0, y0, x1, y1 = features.box or np.array([1, 1, 3, 3]) * features.input_size / 4
+        norm = ((x1 - x0) + (y1 - y0)) or 1.0
+
+        def agreement(pose):
+            llr = edge_evidence(features.edge_field, edges, features.K_crop, pose,
+                                tolerance, tau_px, chance, norm, *config.edge_show)
+            return 0.5 * (1.0 + np.tanh(0.5 * llr))  # the logistic, without overflow
+    power = config.edge_fit_power
+    if config.region_power <= 0 or features.colour_bins is None:
+        return lambda pose: agreement(pose) * pose_fit(features, repo, pose) ** power
+
+    def region(pose):
+        size = features.input_size
+        mask = silhouette_mask(repo.outline_vertices, repo.outline_faces, features.K_crop, pose,
+                               size, size)
+        return region_agreement(features.colour_bins, mask, config.region_band_px)
+
+    return lambda pose: (agreement(pose) * pose_fit(features, repo, pose) ** power
+                         * region(pose) ** config.region_power)
+
+
 def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
                 candidates: list, centre: np.ndarray, config: EstimateConfig,
                 templated: list = ()) -> list:
     """The edge stage of the pose search (EstimateConfig.edge_candidates): candidates (best
-    first) and the `templated` candidates searched again for the agreement with the model's
-    `edges` (EstimateConfig.edge_score) x pose_fit ** edge_fit_power; returns the refined
-    ones, their fit the sharp stage's score."""
-    tolerance = 0.03 * repo.size  # depth of a hidden edge behind the surface seen
-
-    def scorer(tau_px: float):
-        if config.edge_score == "mean":
-            def agreement(pose):
-                return edge_agreement(features.edge_field, edges, features.K_crop, pose,
-                                      tolerance, tau_px)
-        else:
-            chance = chance_agreement(features.edge_field, tau_px)
-            # Any count that does not depend on the pose ranks alike; the box's perimeter in
-            # 2 px samples keeps the ratio per point near -2..2 for the logistic.
-            x0, y0, x1, y1 = features.box or np.array([1, 1, 3, 3]) * features.input_size / 4
-            norm = ((x1 - x0) + (y1 - y0)) or 1.0
-
-            def agreement(pose):
-                llr = edge_evidence(features.edge_field, edges, features.K_crop, pose,
-                                    tolerance, tau_px, chance, norm, *config.edge_show)
-                return 0.5 * (1.0 + np.tanh(0.5 * llr))  # the logistic, without overflow
-        power = config.edge_fit_power
-        return lambda pose: agreement(pose) * pose_fit(features, repo, pose) ** power
-
-    broad, sharp = scorer(config.edge_tau_px[0]), scorer(config.edge_tau_px[1])
+    first) and the `templated` candidates searched again for edge_scorer's score (the
+    agreement with the model's `edges`, the fit and the region agreement); returns the
+    refined ones, their fit the sharp stage's score."""
+    tolerance = _hidden_edge_depth(repo)
+    broad = edge_scorer(features, repo, edges, config, config.edge_tau_px[0])
+    sharp = edge_scorer(features, repo, edges, config, config.edge_tau_px[1])
     pool = distinct_candidates(candidates, config.edge_candidates)
     pool = distinct_candidates(pool + list(templated), len(pool) + len(templated))
     starts = [c.cam_from_obj for c in pool]

@@ -1,0 +1,56 @@
+"""The region agreement of a silhouette with a photo's colours, on drawn shapes."""
+
+import cv2
+import numpy as np
+
+from rgb2cad.geometry.region import colour_bins, region_agreement
+
+
+def _disc(centre=(64, 64), radius=30, size=128) -> np.ndarray:
+    mask = np.zeros((size, size), np.uint8)
+    cv2.circle(mask, centre, radius, 1, -1)
+    return mask.astype(bool)
+
+
+def _photo(mask: np.ndarray, seed: int = 0) -> np.ndarray:
+    """A two-colour noise object on a noisy background of two other colours."""
+    rng = np.random.default_rng(seed)
+    pick = rng.uniform(size=mask.shape) < 0.5
+    obj = np.where(pick[..., None], [200, 40, 40], [230, 120, 30])
+    back = np.where(pick[..., None], [30, 90, 200], [40, 160, 90])
+    return np.where(mask[..., None], obj, back).astype(np.uint8)
+
+
+def test_colour_bins_quantise_each_channel():
+    rgb = np.array([[[0, 0, 0], [255, 255, 255], [16, 32, 255]]], np.uint8)
+    assert colour_bins(rgb).tolist() == [[0, 16 ** 3 - 1, (1 * 16 + 2) * 16 + 15]]
+
+
+def test_the_true_silhouette_splits_the_colours_cleanly():
+    truth = _disc()
+    bins = colour_bins(_photo(truth))
+    assert region_agreement(bins, truth) > 0.99
+
+
+def test_a_shifted_or_wrong_silhouette_splits_them_less():
+    truth = _disc()
+    bins = colour_bins(_photo(truth))
+    right = region_agreement(bins, truth)
+    shifted = region_agreement(bins, _disc(centre=(79, 64)))
+    elsewhere = region_agreement(bins, _disc(centre=(64, 64), radius=12))
+    assert right > shifted + 0.1
+    assert right > elsewhere + 0.2
+    # A rim lying wholly in the object (a smaller concentric disc) splits nothing.
+    assert abs(elsewhere - 0.5) < 0.1
+
+
+def test_a_flat_photo_gives_no_split_and_an_empty_mask_nothing():
+    bins = colour_bins(np.full((64, 64, 3), 128, np.uint8))
+    assert abs(region_agreement(bins, _disc((32, 32), 10, 64)) - 0.5) < 1e-9
+    assert region_agreement(bins, np.zeros((64, 64), bool)) == 0.0
+
+
+def test_a_silhouette_at_the_border_counts_outside_as_background():
+    truth = _disc(centre=(5, 64), radius=30)
+    bins = colour_bins(_photo(truth))
+    assert region_agreement(bins, truth) > 0.99
