@@ -9,9 +9,10 @@ Each variant is a name and a JSON object of TrainConfig fields that differ from 
 (the backbone, batch and size as `rgb2cad train`'s defaults). Each is trained for --steps
 steps into OUT/NAME (an existing OUT/NAME/model.pt is reused), exported, and evaluated on
 every --views folder (`rgb2cad.pipeline.datasets.write_views_dataset` layout, e.g. the demo's
-test_views): ours with verification, pose search, edge search and edge templates (the
-default), ours with the edge search's earlier score (the mean agreement,
-EstimateConfig.edge_score "mean"), ours without the templates (--template-candidates 0),
+test_views): ours with verification, pose search, edge search, region agreement and edge
+templates (the default), ours without the region agreement (EstimateConfig.region_power 0),
+ours with the edge search's earlier score (the mean agreement,
+EstimateConfig.edge_score "mean", no region), ours without the templates (--template-candidates 0),
 ours without the edge search (--edge-candidates 0), ours verified without the search
 (--search-candidates 0), ours with a single PnP and no verification (the paper's
 protocol), the template baseline, and ours on the views' depth (the depth branch: the
@@ -64,10 +65,10 @@ def main() -> None:
     views = [v for folder in args.views for v in load_views(folder)]
     variants = [v.partition("=") for v in args.variant] or [("default", "=", "{}")]
     print(f"{len(views)} held-out views, {args.steps} steps per variant; Acc_pi/6")
-    print("| variant | train s | ours RGB | ours RGB, mean edge score | ours RGB, no templates "
-          "| ours RGB, no edges | ours RGB, no search | ours RGB, single PnP | template RGB "
-          "| ours depth |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| variant | train s | ours RGB | ours RGB, no region | ours RGB, mean edge score "
+          "| ours RGB, no templates | ours RGB, no edges | ours RGB, no search "
+          "| ours RGB, single PnP | template RGB | ours depth |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, _, text in variants:
         run = args.out / name
         seconds = 0.0
@@ -83,8 +84,10 @@ def main() -> None:
         no_search = EstimateConfig(search_candidates=0)
         no_edges = EstimateConfig(edge_candidates=0)
         no_templates = EstimateConfig(template_candidates=0)
-        mean_score = EstimateConfig(edge_score="mean")
+        no_region = EstimateConfig(region_power=0.0)
+        mean_score = EstimateConfig(edge_score="mean", region_power=0.0)
         row = [accuracy(views, repos, model, "ours", EstimateConfig(), "rgb"),
+               accuracy(views, repos, model, "ours", no_region, "rgb"),
                accuracy(views, repos, model, "ours", mean_score, "rgb"),
                accuracy(views, repos, model, "ours", no_templates, "rgb"),
                accuracy(views, repos, model, "ours", no_edges, "rgb"),

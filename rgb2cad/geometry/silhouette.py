@@ -45,6 +45,27 @@ def silhouette_mask(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     return mask.astype(bool)
 
 
+def silhouette_raster(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
+                      cam_from_obj: np.ndarray, image_size: int, side: int) -> np.ndarray:
+    """Binary mask (side, side) of the mesh at a pose in the square image of side image_size
+    px with intrinsics K (3, 3), drawn at side px (OpenCV pixel centres); all False if a vertex
+    lies behind the camera or there is no mesh. OpenCV also fills the pixels that the
+    triangles' edges cross, so silhouettes grow by up to one pixel."""
+    if len(faces) == 0 or (
+            (vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3])[:, 2] <= 0).any():
+        return np.zeros((side, side), bool)
+    raster_from_image = scale_crop_matrix(0.0, 0.0, image_size, side)
+    return silhouette_mask(vertices, faces, raster_from_image @ K, cam_from_obj, side, side,
+                           point_area=1.0)
+
+
+def cell_coverage(raster: np.ndarray, cells: int) -> np.ndarray:
+    """(cells, cells) the fraction of each cell that a mask (S, S), S a multiple of cells,
+    covers."""
+    k = raster.shape[0] // cells
+    return raster.reshape(cells, k, cells, k).mean(axis=(1, 3))
+
+
 def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
                      cam_from_obj: np.ndarray, image_size: int, cells: int,
                      supersample: int = 8) -> np.ndarray:
@@ -56,18 +77,10 @@ def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
         cells: the grid's side (image_size / stride).
     Returns:
         (cells, cells) floats in [0, 1]; all zeros if a vertex lies behind the camera or there
-        is no mesh. Each cell is sampled supersample x supersample times; OpenCV also fills
-        the samples that the triangles' edges cross, so silhouettes grow by up to one sample.
+        is no mesh. Each cell is sampled supersample x supersample times (silhouette_raster).
     """
-    if len(faces) == 0:
-        return np.zeros((cells, cells))
-    if ((vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3])[:, 2] <= 0).any():
-        return np.zeros((cells, cells))
-    side = cells * supersample
-    raster_from_image = scale_crop_matrix(0.0, 0.0, image_size, side)
-    raster = silhouette_mask(vertices, faces, raster_from_image @ K, cam_from_obj, side, side,
-                             point_area=1.0)
-    return raster.reshape(cells, supersample, cells, supersample).mean(axis=(1, 3))
+    raster = silhouette_raster(vertices, faces, K, cam_from_obj, image_size, cells * supersample)
+    return cell_coverage(raster, cells)
 
 
 def clustered_mesh(vertices: np.ndarray, faces: np.ndarray, max_faces: int,

@@ -32,7 +32,7 @@ from rgb2cad.geometry.edges import (
 from rgb2cad.geometry.pnp import solve_pnp_ransac
 from rgb2cad.geometry.pose_search import local_search, place_on_mask
 from rgb2cad.geometry.region import colour_bins, region_agreement
-from rgb2cad.geometry.silhouette import silhouette_cells, silhouette_mask, soft_iou
+from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.geometry.viewpoint import angles_from_rotation, geodesic_distances
 from rgb2cad.model.augment import scale_crop_matrix, warp
 from rgb2cad.model.checkpoint import LoadedModel
@@ -81,7 +81,7 @@ class EstimateConfig:
     edge_candidates: int = 6
     edge_evaluations: int = 20
     edge_keep: int = 3
-    edge_refine_evaluations: int = 40
+    edge_refine_evaluations: int = 80  # 40 left the sharp, region-weighted score unconverged
     edge_tau_px: tuple[float, float] = (4.0, 2.0)  # tolerance of the broad and sharp stages
     # Edges come from the outline mesh coarsened to at most this many faces (their
     # visibility from the fit_faces one): a 30k-face scan costs 25 ms a score, 5k about 4.
@@ -112,7 +112,7 @@ class EstimateConfig:
     # outline's shape, the region whether object or background lies inside it. 0 switches
     # it off; region_band_px is the width of the rim it compares.
     region_power: float = 2.0
-    region_band_px: int = 6
+    region_band_px: int = 3  # at the fits' silhouette resolution, 128 px for a 256 px crop
     # With the edge search, edge templates (beyond the paper, geometry.edge_templates): the
     # model's edges from template_views directions over the sphere, each at template_rolls
     # turns, fitted to the photo's object box and scored on its edges; the
@@ -158,9 +158,13 @@ class PhotoFeatures:
 
     @cached_property
     def colour_bins(self) -> np.ndarray | None:
-        """The colour crop's colour bins (geometry.region), for the region agreement; None
-        for a depth map."""
-        return None if self.crop is None else colour_bins(self.crop)
+        """The colour crop's colour bins (geometry.region) at the resolution of the fits'
+        silhouettes (fit_raster), for the region agreement; None for a depth map or without
+        a keypoint map."""
+        if self.crop is None or self.prob_map is None:
+            return None
+        side = self.prob_map.shape[0] * FIT_SUPERSAMPLE
+        return colour_bins(cv2.resize(self.crop, (side, side), interpolation=cv2.INTER_AREA))
 
 
 class EstimateError(ValueError):
@@ -283,16 +287,27 @@ def view_hypotheses(features: PhotoFeatures, matched: dict,
     return hypotheses
 
 
-def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository,
-                   cam_from_obj: np.ndarray) -> float:
-    """Soft IoU of the model's silhouette at a pose with the photo's keypoint map (cells);
-    1 where there is no map or no outline mesh."""
+FIT_SUPERSAMPLE = 8  # silhouette samples across a cell of the keypoint map, each way
+
+
+def fit_raster(features: PhotoFeatures, repo: ObjectRepository,
+               cam_from_obj: np.ndarray) -> np.ndarray:
+    """(S, S) bool the model's silhouette at a pose, FIT_SUPERSAMPLE samples across each
+    cell of the keypoint map (geometry.silhouette.silhouette_raster)."""
+    side = features.prob_map.shape[0] * FIT_SUPERSAMPLE
+    return silhouette_raster(repo.outline_vertices, repo.outline_faces, features.K_crop,
+                             cam_from_obj, features.input_size, side)
+
+
+def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
+                   raster: np.ndarray | None = None) -> float:
+    """Soft IoU of the model's silhouette at a pose (or its fit_raster, where given) with the
+    photo's keypoint map (cells); 1 where there is no map or no outline mesh."""
     if features.prob_map is None or len(repo.outline_faces) == 0:
         return 1.0
-    cells = features.prob_map.shape[0]
-    return soft_iou(silhouette_cells(repo.outline_vertices, repo.outline_faces,
-                                     features.K_crop, cam_from_obj, features.input_size,
-                                     cells), features.prob_map)
+    if raster is None:
+        raster = fit_raster(features, repo, cam_from_obj)
+    return soft_iou(cell_coverage(raster, features.prob_map.shape[0]), features.prob_map)
 
 
 def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
@@ -329,9 +344,10 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
     return max(0.0, float(sims.sum()) / len(sel))
 
 
-def pose_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray) -> float:
+def pose_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
+             raster: np.ndarray | None = None) -> float:
     """Verification's score of a pose: silhouette_fit x descriptor_fit, in [0, 1]."""
-    return (silhouette_fit(features, repo, cam_from_obj)
+    return (silhouette_fit(features, repo, cam_from_obj, raster)
             * descriptor_fit(features, repo, cam_from_obj))
 
 
@@ -395,17 +411,18 @@ def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                                 tolerance, tau_px, chance, norm, *config.edge_show)
             return 0.5 * (1.0 + np.tanh(0.5 * llr))  # the logistic, without overflow
     power = config.edge_fit_power
-    if config.region_power <= 0 or features.colour_bins is None:
+    if (config.region_power <= 0 or features.colour_bins is None or features.prob_map is None
+            or len(repo.outline_faces) == 0):
         return lambda pose: agreement(pose) * pose_fit(features, repo, pose) ** power
 
-    def region(pose):
-        size = features.input_size
-        mask = silhouette_mask(repo.outline_vertices, repo.outline_faces, features.K_crop, pose,
-                               size, size)
-        return region_agreement(features.colour_bins, mask, config.region_band_px)
+    def score(pose):
+        # One silhouette serves the fit's cells and the region's rim.
+        raster = fit_raster(features, repo, pose)
+        region = region_agreement(features.colour_bins, raster, config.region_band_px)
+        return (agreement(pose) * pose_fit(features, repo, pose, raster) ** power
+                * region ** config.region_power)
 
-    return lambda pose: (agreement(pose) * pose_fit(features, repo, pose) ** power
-                         * region(pose) ** config.region_power)
+    return score
 
 
 def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
