@@ -2,7 +2,12 @@
 
 import numpy as np
 
-from rgb2cad.geometry.silhouette import silhouette_cells, soft_iou
+from rgb2cad.geometry.silhouette import (
+    cell_coverage,
+    silhouette_cells,
+    silhouette_raster,
+    soft_iou,
+)
 
 
 def _square(half: float, z: float):
@@ -40,6 +45,18 @@ def test_behind_the_camera_or_no_mesh_is_empty():
     v, f, pose = _square(0.25, -1.0)
     assert silhouette_cells(v, f, K, pose, 64, 4).sum() == 0
     assert silhouette_cells(v, f[:0], K, np.eye(4), 64, 4).sum() == 0
+
+
+def test_the_raster_is_the_cells_before_pooling():
+    # The same square on a 32 x 32 raster of the 64 px image: samples 10..21 (and at most one
+    # more a side, as above), pooled 8 x 8 into the 4 x 4 cells.
+    K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
+    v, f, pose = _square(0.2, 1.0)
+    raster = silhouette_raster(v, f, K, pose, 64, 32)
+    rows = np.flatnonzero(raster.any(axis=1))
+    assert raster.shape == (32, 32) and 9 <= rows[0] <= 10 and 21 <= rows[-1] <= 22
+    assert np.array_equal(cell_coverage(raster, 4), silhouette_cells(v, f, K, pose, 64, 4))
+    assert cell_coverage(np.ones((8, 8), bool), 2).tolist() == [[1.0, 1.0], [1.0, 1.0]]
 
 
 def test_soft_iou_known_answers():

@@ -42,6 +42,8 @@ from rgb2cad.pipeline.matching import match_descriptors, voted_views
 
 log = logging.getLogger(__name__)
 
+FIT_SUPERSAMPLE = 8  # silhouette samples across a cell of the keypoint map, each way
+
 
 @dataclass(frozen=True)
 class EstimateConfig:
@@ -112,6 +114,13 @@ class EstimateConfig:
     # outline's shape, the region whether object or background lies inside it. 0 switches
     # it off; region_band_px is the width of the rim it compares.
     region_power: float = 2.0
+    # The edge search's starts chosen by their fit times the region agreement
+    # ** region_power, not by the fit alone.
+    pool_region: bool = True
+    # The edge templates' best matches ranked by their edge score times the region
+    # agreement ** region_power before the distinct template_candidates are kept: the
+    # templates' edges alone rank a half-turned thin tool alike.
+    template_region: bool = True
     region_band_px: int = 3  # at the fits' silhouette resolution, 128 px for a 256 px crop
     # With the edge search, edge templates (beyond the paper, geometry.edge_templates): the
     # model's edges from template_views directions over the sphere, each at template_rolls
@@ -287,9 +296,6 @@ def view_hypotheses(features: PhotoFeatures, matched: dict,
     return hypotheses
 
 
-FIT_SUPERSAMPLE = 8  # silhouette samples across a cell of the keypoint map, each way
-
-
 def fit_raster(features: PhotoFeatures, repo: ObjectRepository,
                cam_from_obj: np.ndarray) -> np.ndarray:
     """(S, S) bool the model's silhouette at a pose, FIT_SUPERSAMPLE samples across each
@@ -367,10 +373,11 @@ def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
 
 
 def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
-                        config: EstimateConfig) -> list:
+                        config: EstimateConfig, coarse: ObjectRepository | None = None) -> list:
     """The template_candidates best distinct edge templates on the photo (EstimateConfig) as
-    candidates, best first, their fit the template's score; none without a box or an edge
-    field."""
+    candidates, best first, their fit the template's score (with template_region, times
+    region_fit on `coarse`, the repository with its outline coarsened for fits); none
+    without a box or an edge field."""
     if config.template_candidates <= 0 or features.box is None or features.edge_field is None:
         return []
     templates = repo.edge_templates(config.edge_faces, config.fit_faces, config.template_views,
@@ -379,8 +386,31 @@ def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
     found = match_templates(features.edge_field, templates, features.K_crop, features.box,
                             config.template_rolls, config.edge_tau_px[0],
                             4 * config.template_candidates)
-    return distinct_candidates([_Candidate(template_pose(templates, m, features.K_crop), m.score)
-                                for m in found], config.template_candidates)
+    found = [_Candidate(template_pose(templates, m, features.K_crop), m.score) for m in found]
+    if config.template_region:
+        for c in found:
+            c.fit *= region_fit(features, coarse or repo, c.cam_from_obj, config)
+        found.sort(key=lambda c: c.fit, reverse=True)
+    return distinct_candidates(found, config.template_candidates)
+
+
+def _region_on(features: PhotoFeatures, repo: ObjectRepository, config: EstimateConfig) -> bool:
+    """Whether the region agreement applies: a colour crop, a keypoint map and an outline."""
+    return (config.region_power > 0 and features.colour_bins is not None
+            and features.prob_map is not None and len(repo.outline_faces) > 0)
+
+
+def region_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
+               config: EstimateConfig, raster: np.ndarray | None = None) -> float:
+    """The region agreement (geometry.region) of the model's silhouette at a pose (or its
+    fit_raster, where given) with the colour crop, ** region_power; 1 where it does not
+    apply."""
+    if not _region_on(features, repo, config):
+        return 1.0
+    if raster is None:
+        raster = fit_raster(features, repo, cam_from_obj)
+    return region_agreement(features.colour_bins, raster, config.region_band_px) \
+        ** config.region_power
 
 
 def _hidden_edge_depth(repo: ObjectRepository) -> float:
@@ -411,16 +441,14 @@ def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                                 tolerance, tau_px, chance, norm, *config.edge_show)
             return 0.5 * (1.0 + np.tanh(0.5 * llr))  # the logistic, without overflow
     power = config.edge_fit_power
-    if (config.region_power <= 0 or features.colour_bins is None or features.prob_map is None
-            or len(repo.outline_faces) == 0):
+    if not _region_on(features, repo, config):
         return lambda pose: agreement(pose) * pose_fit(features, repo, pose) ** power
 
     def score(pose):
         # One silhouette serves the fit's cells and the region's rim.
         raster = fit_raster(features, repo, pose)
-        region = region_agreement(features.colour_bins, raster, config.region_band_px)
         return (agreement(pose) * pose_fit(features, repo, pose, raster) ** power
-                * region ** config.region_power)
+                * region_fit(features, repo, pose, config, raster))
 
     return score
 
@@ -435,6 +463,9 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
     tolerance = _hidden_edge_depth(repo)
     broad = edge_scorer(features, repo, edges, config, config.edge_tau_px[0])
     sharp = edge_scorer(features, repo, edges, config, config.edge_tau_px[1])
+    if config.pool_region:
+        candidates = sorted(candidates, reverse=True, key=lambda c: c.fit * region_fit(
+            features, repo, c.cam_from_obj, config))
     pool = distinct_candidates(candidates, config.edge_candidates)
     pool = distinct_candidates(pool + list(templated), len(pool) + len(templated))
     starts = [c.cam_from_obj for c in pool]
@@ -538,7 +569,7 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
     if searching and config.edge_candidates > 0 and features.edge_field is not None:
         candidates.sort(key=key, reverse=True)
         edges = full_outline.outline_edges(config.edge_faces, config.fit_faces)
-        templated = template_candidates(features, full_outline, config)
+        templated = template_candidates(features, full_outline, config, repo)
         candidates = edge_search(features, repo, edges, candidates, centre, config, templated)
     if not candidates:
         return {"object_id": repo.object_id, "ok": False, "cam_from_obj": np.eye(4),
