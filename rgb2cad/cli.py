@@ -67,8 +67,9 @@ def _hypothesis_options(command):
         help="With the search, on colour photos: this many best-fitting distinct candidates, "
              "aligned by edge ICP, are searched again for the fit to the power 0.25 times the "
              "evidence of the photo's edges, against chance, at the model's visible contour "
-             "and crease edges (20 scores each, then the 3 best 80 more); 0 switches the edge "
-             "search off.")(command)
+             "and crease edges, times the squared agreement of its silhouette with the photo's "
+             "colours (20 scores each, then the 3 best 80 more); 0 switches the edge search "
+             "off.")(command)
     command = click.option(
         "--search-candidates", type=click.IntRange(min=0), default=3, show_default=True,
         help="With --verify: the repository views' rotations, placed on the keypoint map, join "

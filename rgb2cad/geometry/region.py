@@ -41,11 +41,12 @@ def region_agreement(bins: np.ndarray, mask: np.ndarray, band_px: int = 6,
     y0, y1 = max(ys.min() - band_px - 1, 0), min(ys.max() + band_px + 2, h)
     x0, x1 = max(xs.min() - band_px - 1, 0), min(xs.max() + band_px + 2, w)
     m, b = m[y0:y1, x0:x1], bins[y0:y1, x0:x1]
+    inside = m.astype(bool)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band_px + 1, 2 * band_px + 1))
     # Outside the image counts as background, so a mask touching the border erodes there.
-    inner = m.astype(bool) & ~cv2.erode(m, kernel, borderType=cv2.BORDER_CONSTANT,
-                                        borderValue=0).astype(bool)
-    outer = cv2.dilate(m, kernel).astype(bool) & ~m.astype(bool)
+    inner = inside & ~cv2.erode(m, kernel, borderType=cv2.BORDER_CONSTANT,
+                                borderValue=0).astype(bool)
+    outer = cv2.dilate(m, kernel).astype(bool) & ~inside
     if inner.sum() < 10 or outer.sum() < 10:
         return 0.0
     n = levels ** 3

@@ -114,6 +114,7 @@ class EstimateConfig:
     # outline's shape, the region whether object or background lies inside it. 0 switches
     # it off; region_band_px is the width of the rim it compares.
     region_power: float = 2.0
+    region_band_px: int = 3  # at the fits' silhouette resolution, 128 px for a 256 px crop
     # The edge search's starts chosen by their fit times the region agreement
     # ** region_power, not by the fit alone.
     pool_region: bool = True
@@ -121,7 +122,6 @@ class EstimateConfig:
     # agreement ** region_power before the distinct template_candidates are kept: the
     # templates' edges alone rank a half-turned thin tool alike.
     template_region: bool = True
-    region_band_px: int = 3  # at the fits' silhouette resolution, 128 px for a 256 px crop
     # With the edge search, edge templates (beyond the paper, geometry.edge_templates): the
     # model's edges from template_views directions over the sphere, each at template_rolls
     # turns, fitted to the photo's object box and scored on its edges; the
@@ -165,6 +165,12 @@ class PhotoFeatures:
         None for a depth map."""
         return None if self.crop is None else photo_edge_field(self.crop, *self.edge_canny)
 
+    @property
+    def fit_side(self) -> int:
+        """The side, px, of the fits' silhouettes (fit_raster): FIT_SUPERSAMPLE samples across
+        each cell of the keypoint map."""
+        return self.prob_map.shape[0] * FIT_SUPERSAMPLE
+
     @cached_property
     def colour_bins(self) -> np.ndarray | None:
         """The colour crop's colour bins (geometry.region) at the resolution of the fits'
@@ -172,7 +178,7 @@ class PhotoFeatures:
         a keypoint map."""
         if self.crop is None or self.prob_map is None:
             return None
-        side = self.prob_map.shape[0] * FIT_SUPERSAMPLE
+        side = self.fit_side
         return colour_bins(cv2.resize(self.crop, (side, side), interpolation=cv2.INTER_AREA))
 
 
@@ -300,9 +306,8 @@ def fit_raster(features: PhotoFeatures, repo: ObjectRepository,
                cam_from_obj: np.ndarray) -> np.ndarray:
     """(S, S) bool the model's silhouette at a pose, FIT_SUPERSAMPLE samples across each
     cell of the keypoint map (geometry.silhouette.silhouette_raster)."""
-    side = features.prob_map.shape[0] * FIT_SUPERSAMPLE
     return silhouette_raster(repo.outline_vertices, repo.outline_faces, features.K_crop,
-                             cam_from_obj, features.input_size, side)
+                             cam_from_obj, features.input_size, features.fit_side)
 
 
 def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
@@ -373,10 +378,10 @@ def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
 
 
 def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
-                        config: EstimateConfig, coarse: ObjectRepository | None = None) -> list:
+                        fit_repo: ObjectRepository, config: EstimateConfig) -> list:
     """The template_candidates best distinct edge templates on the photo (EstimateConfig) as
     candidates, best first, their fit the template's score (with template_region, times
-    region_fit on `coarse`, the repository with its outline coarsened for fits); none
+    region_fit on fit_repo, the repository with its outline coarsened for fits); none
     without a box or an edge field."""
     if config.template_candidates <= 0 or features.box is None or features.edge_field is None:
         return []
@@ -389,7 +394,7 @@ def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
     found = [_Candidate(template_pose(templates, m, features.K_crop), m.score) for m in found]
     if config.template_region:
         for c in found:
-            c.fit *= region_fit(features, coarse or repo, c.cam_from_obj, config)
+            c.fit *= region_fit(features, fit_repo, c.cam_from_obj, config)
         found.sort(key=lambda c: c.fit, reverse=True)
     return distinct_candidates(found, config.template_candidates)
 
@@ -441,12 +446,11 @@ def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                                 tolerance, tau_px, chance, norm, *config.edge_show)
             return 0.5 * (1.0 + np.tanh(0.5 * llr))  # the logistic, without overflow
     power = config.edge_fit_power
-    if not _region_on(features, repo, config):
-        return lambda pose: agreement(pose) * pose_fit(features, repo, pose) ** power
+    drawn = features.prob_map is not None and len(repo.outline_faces) > 0
 
     def score(pose):
         # One silhouette serves the fit's cells and the region's rim.
-        raster = fit_raster(features, repo, pose)
+        raster = fit_raster(features, repo, pose) if drawn else None
         return (agreement(pose) * pose_fit(features, repo, pose, raster) ** power
                 * region_fit(features, repo, pose, config, raster))
 
@@ -569,7 +573,7 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
     if searching and config.edge_candidates > 0 and features.edge_field is not None:
         candidates.sort(key=key, reverse=True)
         edges = full_outline.outline_edges(config.edge_faces, config.fit_faces)
-        templated = template_candidates(features, full_outline, config, repo)
+        templated = template_candidates(features, full_outline, repo, config)
         candidates = edge_search(features, repo, edges, candidates, centre, config, templated)
     if not candidates:
         return {"object_id": repo.object_id, "ok": False, "cam_from_obj": np.eye(4),
