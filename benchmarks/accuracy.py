@@ -10,9 +10,9 @@ Each variant is a name and a JSON object of TrainConfig fields that differ from 
 steps into OUT/NAME (an existing OUT/NAME/model.pt is reused), exported, and evaluated on
 every --views folder (`rgb2cad.pipeline.datasets.write_views_dataset` layout, e.g. the demo's
 test_views): ours with verification, pose search, edge search, region agreement and edge
-templates (the default), ours without the region agreement (EstimateConfig.region_power 0),
+templates (the default), ours without the region agreement (RegionConfig.power 0),
 ours with the edge search's earlier score (the mean agreement,
-EstimateConfig.edge_score "mean", no region), ours without the templates (--template-candidates 0),
+EdgeConfig.score "mean", no region), ours without the templates (--template-candidates 0),
 ours without the edge search (--edge-candidates 0), ours verified without the search
 (--search-candidates 0), ours with a single PnP and no verification (the paper's
 protocol), the template baseline, and ours on the views' depth (the depth branch: the
@@ -80,12 +80,13 @@ def main() -> None:
         repo_path = run / "repository.h5"
         export_repository(args.cache, run, repo_path, progress=False)
         repos, model = read_repository(repo_path), load_model(run)
-        plain = EstimateConfig(view_hypotheses=0, verify=False)
-        no_search = EstimateConfig(search_candidates=0)
-        no_edges = EstimateConfig(edge_candidates=0)
-        no_templates = EstimateConfig(template_candidates=0)
-        no_region = EstimateConfig(region_power=0.0)
-        mean_score = EstimateConfig(edge_score="mean", region_power=0.0)
+        default = EstimateConfig()
+        plain = default.replace(matching__view_hypotheses=0, verify__enabled=False)
+        no_search = default.replace(search__candidates=0)
+        no_edges = default.replace(edges__candidates=0)
+        no_templates = default.replace(templates__candidates=0)
+        no_region = default.replace(region__power=0.0)
+        mean_score = default.replace(edges__score="mean", region__power=0.0)
         row = [accuracy(views, repos, model, "ours", EstimateConfig(), "rgb"),
                accuracy(views, repos, model, "ours", no_region, "rgb"),
                accuracy(views, repos, model, "ours", mean_score, "rgb"),

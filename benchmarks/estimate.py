@@ -29,13 +29,9 @@ from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import intrinsics_from_fov
 from rgb2cad.model.checkpoint import LoadedModel
 from rgb2cad.model.network import NetworkConfig, QuadrupletNet
-from rgb2cad.pipeline.builtin_objects import builtin_mesh
-from rgb2cad.pipeline.estimate import (
-    EstimateConfig,
-    estimate_image,
-    photo_features,
-    silhouette_fit,
-)
+from rgb2cad.pipeline.estimate import EstimateConfig, Estimator, photo_features
+from rgb2cad.pipeline.estimate.scoring import silhouette_fit
+from rgb2cad.pipeline.render.builtin_objects import builtin_mesh
 
 
 def fake_repository(object_id: str, rng: np.random.Generator, dim: int) -> ObjectRepository:
@@ -67,14 +63,14 @@ def main() -> None:
     print(f"{args.backbone}, {torch.get_num_threads()} CPU threads, 640x480 photos, box of "
           f"200x200 px, {len(images)} images per row")
     for n in args.objects:
-        repos = {k: repos_all[k] for k in list(repos_all)[:n]}
-        estimate_image(model, images[0], K, repos, (220, 140, 420, 340), EstimateConfig())
+        estimator = Estimator(model, {k: repos_all[k] for k in list(repos_all)[:n]})
+        estimator.estimate(images[0], K, (220, 140, 420, 340))
         parts = {"network": 0.0, "matching": 0.0, "pnp": 0.0}
         start = time.perf_counter()
         for image in images:
-            rec = estimate_image(model, image, K, repos, (220, 140, 420, 340), EstimateConfig())
+            found = estimator.estimate(image, K, (220, 140, 420, 340))
             for key in parts:
-                parts[key] += rec["seconds"][key]
+                parts[key] += found.seconds[key]
         total = (time.perf_counter() - start) / len(images) * 1000
         split = ", ".join(f"{k} {v / len(images) * 1000:.1f}" for k, v in parts.items())
         print(f"{n:4d} objects: {total:7.1f} ms/image ({split}); {total / n:6.1f} ms per "
@@ -92,7 +88,7 @@ def main() -> None:
     for _ in range(20):
         silhouette_fit(features, repo, pose)
     per = (time.perf_counter() - start) / 20 * 1000
-    hypotheses = 1 + config.view_hypotheses
+    hypotheses = 1 + config.matching.view_hypotheses
     print(f"verification, {len(sphere.faces)}-face mesh: {per:.2f} ms per hypothesis, "
           f"{per * hypotheses:.1f} ms per object ({hypotheses} hypotheses)")
     mug = builtin_mesh("mug")
@@ -100,14 +96,16 @@ def main() -> None:
         repo = dataclasses.replace(repo, outline_vertices=np.asarray(mesh.vertices),
                                    outline_faces=np.asarray(mesh.faces), size=1.0)
         row = []
-        for label, cfg in (("search with edges and templates", EstimateConfig()),
-                           ("without templates", EstimateConfig(template_candidates=0)),
-                           ("without edges", EstimateConfig(edge_candidates=0)),
-                           ("no search", EstimateConfig(search_candidates=0))):
-            estimate_image(model, images[0], K, {"obj000": repo}, (220, 140, 420, 340), cfg)
+        for label, cfg in (("search with edges and templates", config),
+                           ("without templates", config.replace(templates__candidates=0)),
+                           ("without edges", config.replace(edges__candidates=0)),
+                           ("no search", config.replace(search__candidates=0))):
+            # The first photo builds the edge templates, which the Estimator keeps.
+            estimator = Estimator(model, {"obj000": repo}, cfg)
+            estimator.estimate(images[0], K, (220, 140, 420, 340))
             start = time.perf_counter()
             for image in images:
-                estimate_image(model, image, K, {"obj000": repo}, (220, 140, 420, 340), cfg)
+                estimator.estimate(image, K, (220, 140, 420, 340))
             row.append(f"{label} {(time.perf_counter() - start) / len(images) * 1000:.1f}")
         print(f"1 object with a {len(mesh.faces)}-face outline ({name}): ms/image "
               + ", ".join(row))

@@ -25,8 +25,8 @@ import trimesh
 
 from rgb2cad.pipeline.meshes import load_mesh
 from rgb2cad.pipeline.render import RenderOptions, render_cache
-from rgb2cad.pipeline.render_config import RenderConfig
-from rgb2cad.pipeline.render_jobs import depth_plan, write_job_dir
+from rgb2cad.pipeline.render.config import RenderConfig
+from rgb2cad.pipeline.render.jobs import depth_plan, write_job_dir
 
 
 def bumpy_mesh(faces: int) -> trimesh.Trimesh:
@@ -47,7 +47,7 @@ def bare_loop_seconds(mesh_path: Path, config: RenderConfig, threads: int, work:
     procs = []
     for i in range(parallel):
         write_job_dir(work / str(i), "bench", mesh, plan, threads)
-        procs.append(subprocess.Popen([sys.executable, "-m", "rgb2cad.pipeline.blender_worker",
+        procs.append(subprocess.Popen([sys.executable, "-m", "rgb2cad.worker.blender",
                                        "--bare-loop", str(work / str(i))],
                                       stdout=subprocess.PIPE, text=True))
     seconds = [float(p.communicate()[0].split("BARE_LOOP_SECONDS")[1]) for p in procs]

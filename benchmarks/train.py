@@ -21,10 +21,10 @@ import torch
 from rgb2cad.model.data import QuadrupletDataset, SyntheticRGBD
 from rgb2cad.model.network import NetworkConfig, QuadrupletNet
 from rgb2cad.model.train import TrainConfig, set_training, train_step
-from rgb2cad.pipeline.appearance import RGBDConfig
-from rgb2cad.pipeline.builtin_objects import write_builtin_objects
 from rgb2cad.pipeline.render import RenderOptions, render_cache
-from rgb2cad.pipeline.render_config import RenderConfig
+from rgb2cad.pipeline.render.appearance import RGBDConfig
+from rgb2cad.pipeline.render.builtin_objects import write_builtin_objects
+from rgb2cad.pipeline.render.config import RenderConfig
 
 
 def steps_per_second(cache: Path, backbone: str, size: int, batch: int, steps: int,

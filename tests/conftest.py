@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from rgb2cad.pipeline.builtin_objects import write_builtin_objects
 from rgb2cad.pipeline.render import RenderOptions, render_cache
-from rgb2cad.pipeline.render_config import RenderConfig
+from rgb2cad.pipeline.render.builtin_objects import write_builtin_objects
+from rgb2cad.pipeline.render.config import RenderConfig
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
@@ -37,7 +37,7 @@ def tiny_cache(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def train_cache(tmp_path_factory) -> Path:
     """Chair and mug: a 30-degree depth grid and a few colour views, all 64 x 64 px."""
-    from rgb2cad.pipeline.appearance import RGBDConfig
+    from rgb2cad.pipeline.render.appearance import RGBDConfig
 
     root = tmp_path_factory.mktemp("train_cache")
     cad_dir = write_builtin_objects(root / "cad", ["chair", "mug"])

@@ -3,7 +3,7 @@
 import json
 
 from rgb2cad.pipeline.demo import DemoConfig, run_demo
-from rgb2cad.pipeline.render_config import RenderConfig
+from rgb2cad.pipeline.render.config import RenderConfig
 
 
 def test_short_demo_end_to_end_and_rerun_reuses_everything(tmp_path):
@@ -13,13 +13,13 @@ def test_short_demo_end_to_end_and_rerun_reuses_everything(tmp_path):
                         max_steps=30, reserve_s=20)
     lines = []
     summary = run_demo(tmp_path, config, progress=False, echo=lines.append)
-    assert set(summary) == {"ours", "template", "random"}
-    assert summary["ours"]["overall"]["n"] >= 4
+    assert set(summary.tables) == {"ours", "template", "random"}
+    assert summary.tables["ours"]["overall"]["n"] >= 4
     table = "\n".join(lines)
     assert "| ours | overall |" in table and "| template | overall |" in table
     assert (tmp_path / "report" / "index.html").is_file()
     assert (tmp_path / "report" / "losses.png").is_file()
-    assert json.loads((tmp_path / "evaluation" / "metrics.json").read_text()) == summary
+    assert json.loads((tmp_path / "evaluation" / "metrics.json").read_text()) == summary.tables
     steps = len((tmp_path / "run" / "log.jsonl").read_text().splitlines())
     lines.clear()
     run_demo(tmp_path, config, progress=False, echo=lines.append)

@@ -53,7 +53,7 @@ def test_behind_the_camera_or_no_mesh_is_empty():
 def test_it_matches_blenders_depth_of_the_same_view(tiny_cache):
     from rgb2cad.cache.render_index import read_render_index
     from rgb2cad.cache.shards import Shard
-    from rgb2cad.pipeline.builtin_objects import builtin_mesh
+    from rgb2cad.pipeline.render.builtin_objects import builtin_mesh
 
     for entry in read_render_index(tiny_cache):
         mesh = builtin_mesh(entry.object_id)

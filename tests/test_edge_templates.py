@@ -16,7 +16,7 @@ from rgb2cad.geometry.edge_templates import (
 )
 from rgb2cad.geometry.edges import mesh_edges, photo_edge_field
 from rgb2cad.geometry.viewpoint import geodesic_distance
-from rgb2cad.pipeline.builtin_objects import builtin_mesh
+from rgb2cad.pipeline.render.builtin_objects import builtin_mesh
 
 K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
 

@@ -32,7 +32,7 @@ def tiny_run(train_cache, tmp_path_factory):
 def repo(train_cache, tiny_run, tmp_path_factory):
     path = tmp_path_factory.mktemp("repo") / "repo.h5"
     summary = export_repository(train_cache, tiny_run, path, progress=False)
-    assert sorted(summary["exported"]) == ["chair", "mug"] and not summary["failed"]
+    assert sorted(summary.exported) == ["chair", "mug"] and not summary.failed
     return path
 
 
@@ -58,8 +58,8 @@ def test_export_resumes_and_refuses_another_models_repository(train_cache, tiny_
     copy = tmp_path / "repo.h5"
     shutil.copy(repo, copy)
     summary = export_repository(train_cache, tiny_run, copy, ["mug", "nope"], progress=False)
-    assert summary["skipped"] == ["mug"] and summary["exported"] == []
-    assert "unknown object id 'nope'" in summary["failed"]["nope"]
+    assert summary.skipped == ["mug"] and summary.exported == []
+    assert "unknown object id 'nope'" in summary.failed["nope"]
     other = tmp_path / "other"
     train(train_cache, other, TrainConfig(steps=1, batch=1, size=64, workers=0, network=TINY,
                                           seed=1), progress=False)
@@ -169,7 +169,7 @@ def test_evaluate_on_the_real_ycbv_photo(shared_dir, tmp_path):
     not asserted (a tiny model on a coarse grid)."""
     from rgb2cad.pipeline.datasets import load_bop
     from rgb2cad.pipeline.render import RenderOptions, render_cache
-    from rgb2cad.pipeline.render_config import RenderConfig
+    from rgb2cad.pipeline.render.config import RenderConfig
 
     bop = shared_dir / "data" / "real" / "ycbv"
     instances, models = load_bop(bop)
@@ -230,9 +230,10 @@ def _chair_turned(repo_path, azimuth: float, elevation: float, turn_deg):
 
     from rgb2cad.geometry.pose_search import turned_about
     from rgb2cad.geometry.viewpoint import look_at_pose
+    from rgb2cad.pipeline.estimate.outline import outline_centre
 
     chair = read_repository(repo_path)["chair"]
-    centre = chair.outline_centre()
+    centre = outline_centre(chair)
     pose = look_at_pose(centre, 2.5 * chair.size, azimuth, elevation, 0.0, chair.up_axis)
     return chair, pose, turned_about(pose, centre, cv2.Rodrigues(np.radians(turn_deg))[0])
 
@@ -244,7 +245,8 @@ def test_verification_prefers_the_hypothesis_whose_silhouette_fits(repo):
     right one."""
     from rgb2cad.geometry.camera import project
     from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
-    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures, solve_hypotheses
+    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures
+    from rgb2cad.pipeline.estimate.solve import solve_hypotheses
 
     chair = read_repository(repo)["chair"]
     K = K_256
@@ -259,9 +261,10 @@ def test_verification_prefers_the_hypothesis_whose_silhouette_fits(repo):
                              np.zeros(4), 16.0, 0.0, prob_map, K, 256)
     hypotheses = [(np.arange(20), np.arange(20)), (np.arange(20, 50), np.arange(30))]
     for verify, expected in ((False, wrong_pose), (True, true_pose)):
-        out = solve_hypotheses(features, chair, hypotheses, K, EstimateConfig(verify=verify))
-        assert out["ok"]
-        assert geodesic_distance(out["cam_from_obj"][:3, :3], expected[:3, :3]) < 1e-3
+        config = EstimateConfig().replace(verify__enabled=verify)
+        out = solve_hypotheses(features, chair, hypotheses, K, config)
+        assert out.ok
+        assert geodesic_distance(out.cam_from_obj[:3, :3], expected[:3, :3]) < 1e-3
 
 
 def test_the_pose_search_corrects_a_hypothesis_20_degrees_off(repo):
@@ -271,7 +274,8 @@ def test_the_pose_search_corrects_a_hypothesis_20_degrees_off(repo):
     the hypothesis stands."""
     from rgb2cad.geometry.camera import project
     from rgb2cad.geometry.viewpoint import geodesic_distance
-    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures, solve_hypotheses
+    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures
+    from rgb2cad.pipeline.estimate.solve import solve_hypotheses
 
     chair, true_pose, start = _chair_turned(repo, 0.3, 0.4, [0.0, 20.0, 0.0])
     K = K_256
@@ -282,14 +286,14 @@ def test_the_pose_search_corrects_a_hypothesis_20_degrees_off(repo):
     hypotheses = [(np.arange(30), np.arange(30))]
     searched = solve_hypotheses(features, chair, hypotheses, K, EstimateConfig())
     plain = solve_hypotheses(features, chair, hypotheses, K,
-                             EstimateConfig(search_candidates=0))
-    assert geodesic_distance(plain["cam_from_obj"][:3, :3], start[:3, :3]) < 1e-3
-    assert plain["inliers"] == 30
-    assert searched["ok"] and searched["fit"] > plain["fit"]
-    assert geodesic_distance(searched["cam_from_obj"][:3, :3], true_pose[:3, :3]) \
+                             EstimateConfig().replace(search__candidates=0))
+    assert geodesic_distance(plain.cam_from_obj[:3, :3], start[:3, :3]) < 1e-3
+    assert plain.inliers == 30
+    assert searched.ok and searched.fit > plain.fit
+    assert geodesic_distance(searched.cam_from_obj[:3, :3], true_pose[:3, :3]) \
         < np.radians(6)
     # The searched pose counts as inliers the matches it reprojects within the threshold.
-    assert 0 <= searched["inliers"] <= searched["matches"] == 30
+    assert 0 <= searched.inliers <= searched.matches == 30
 
 
 def test_descriptor_fit_is_one_where_the_photo_shows_the_models_descriptors(repo):
@@ -298,7 +302,8 @@ def test_descriptor_fit_is_one_where_the_photo_shows_the_models_descriptors(repo
     import dataclasses
 
     from rgb2cad.geometry.viewpoint import look_at_pose
-    from rgb2cad.pipeline.estimate import PhotoFeatures, descriptor_fit
+    from rgb2cad.pipeline.estimate import PhotoFeatures
+    from rgb2cad.pipeline.estimate.scoring import descriptor_fit
 
     chair = read_repository(repo)["chair"]
     view = int(np.argmax(np.bincount(chair.view)))  # the view with the most keypoints
@@ -345,7 +350,8 @@ def test_edge_templates_find_a_photo_turned_far_about_the_optical_axis(repo):
     from drawing import flat_shaded
 
     from rgb2cad.geometry.viewpoint import geodesic_distance
-    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures, solve_hypotheses
+    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures
+    from rgb2cad.pipeline.estimate.solve import solve_hypotheses
 
     chair, _, true_pose = _chair_turned(repo, 0.7, 0.35, [0.0, 0.0, 150.0])
     K = K_256
@@ -357,12 +363,13 @@ def test_edge_templates_find_a_photo_turned_far_about_the_optical_axis(repo):
                              box=(xs.min(), ys.min(), xs.max(), ys.max()))
     errors = {}
     for count in (0, 8):
-        out = solve_hypotheses(features, chair, [], K, EstimateConfig(template_candidates=count))
-        assert out["ok"]
-        errors[count] = np.degrees(geodesic_distance(out["cam_from_obj"][:3, :3],
+        config = EstimateConfig().replace(templates__candidates=count)
+        out = solve_hypotheses(features, chair, [], K, config)
+        assert out.ok
+        errors[count] = np.degrees(geodesic_distance(out.cam_from_obj[:3, :3],
                                                      true_pose[:3, :3]))
     assert errors[0] > 30.0 and errors[8] < 8.0
     # Without the object's box there are no templates.
     features.box = None
     out = solve_hypotheses(features, chair, [], K, EstimateConfig())
-    assert np.degrees(geodesic_distance(out["cam_from_obj"][:3, :3], true_pose[:3, :3])) > 30
+    assert np.degrees(geodesic_distance(out.cam_from_obj[:3, :3], true_pose[:3, :3])) > 30

@@ -3,8 +3,8 @@
 import cv2
 import numpy as np
 
-from rgb2cad.pipeline.estimate import EstimateConfig, crop_matrix
-from rgb2cad.pipeline.locate import grabcut_box, keypoint_map_box
+from rgb2cad.geometry.crop import crop_matrix
+from rgb2cad.pipeline.estimate.locate import grabcut_box, keypoint_map_box
 
 
 def _map_with_blobs() -> np.ndarray:
@@ -17,12 +17,12 @@ def _map_with_blobs() -> np.ndarray:
 
 def test_keypoint_map_box_maps_the_largest_blob_back_to_the_image():
     # A 256 px image seen whole at 256 px: the input is the image, a cell 16 px.
-    crop_from_image = crop_matrix(256, 256, None, EstimateConfig(size=256))
+    crop_from_image = crop_matrix(256, 256, None, 256, 2.0)
     assert np.allclose(crop_from_image, np.eye(3))
     box = keypoint_map_box(_map_with_blobs(), crop_from_image, 256)
     assert np.allclose(box, (5 * 16 - 0.5, 4 * 16 - 0.5, 10 * 16 - 0.5, 8 * 16 - 0.5))
     # A 512 px image: every input pixel covers two image pixels.
-    box = keypoint_map_box(_map_with_blobs(), crop_matrix(512, 512, None, EstimateConfig()), 256)
+    box = keypoint_map_box(_map_with_blobs(), crop_matrix(512, 512, None, 256, 2.0), 256)
     assert np.allclose(box, (159.5, 127.5, 319.5, 255.5))
     assert keypoint_map_box(np.full((16, 16), 0.3), np.eye(3), 256) is None
 

@@ -15,11 +15,12 @@ from conftest import TINY_CONFIG
 
 from rgb2cad.cache.shards import PAIRS, Shard, check_shard
 from rgb2cad.cli import main as cli
+from rgb2cad.geometry.crop import bbox_of_mask
 from rgb2cad.geometry.silhouette import silhouette_mask as silhouette
-from rgb2cad.pipeline.appearance import RGBDConfig
-from rgb2cad.pipeline.builtin_objects import builtin_mesh
-from rgb2cad.pipeline.datasets import CV_FROM_PIX3D, bbox_of_mask, load_pix3d
+from rgb2cad.pipeline.datasets import CV_FROM_PIX3D, load_pix3d
 from rgb2cad.pipeline.render import RenderOptions, render_cache
+from rgb2cad.pipeline.render.appearance import RGBDConfig
+from rgb2cad.pipeline.render.builtin_objects import builtin_mesh
 
 
 def iou(a, b):
@@ -77,7 +78,7 @@ def test_pix3d_annotation_projects_the_model_onto_its_mask(fake_pix3d):
 
 
 def test_pix3d_training_pairs_align_photo_and_rendered_depth(fake_pix3d, tmp_path):
-    from rgb2cad.pipeline.pix3d import render_pix3d_pairs
+    from rgb2cad.pipeline.render.pix3d_pairs import render_pix3d_pairs
 
     shards = render_pix3d_pairs(fake_pix3d, tmp_path / "pairs", size=64, progress=False)
     assert len(shards) == 1 and check_shard(shards[0], PAIRS) is None
@@ -97,6 +98,15 @@ def test_train_with_pix3d_pairs(fake_pix3d, train_cache, tmp_path):
 
     cache = tmp_path / "cache"
     shutil.copytree(train_cache, cache)
+    # Training reads pairs shards only: without them it says which command renders them.
+    args = ["-q", "train", "--cache", str(cache), "--out", str(tmp_path / "none"), "--backbone",
+            "tiny", "--steps", "1", "--size", "64", "--workers", "0", "--rgbd",
+            f"pix3d:{fake_pix3d}"]
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 1 and "rgb2cad render --pix3d-pairs" in result.output
+    result = CliRunner().invoke(cli, ["-q", "render", "--pix3d-pairs", str(fake_pix3d),
+                                      "--out", str(cache), "--size", "64"])
+    assert result.exit_code == 0, result.output
     result = CliRunner().invoke(cli, ["-q", "train", "--cache", str(cache), "--out",
                                       str(tmp_path / "run"), "--backbone", "tiny", "--steps",
                                       "3", "--size", "64", "--workers", "0", "--rgbd",

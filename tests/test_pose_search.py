@@ -6,7 +6,7 @@ import numpy as np
 from rgb2cad.geometry.pose_search import local_search, moved_pose, place_on_mask, turned_about
 from rgb2cad.geometry.silhouette import silhouette_cells
 from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
-from rgb2cad.pipeline.builtin_objects import builtin_mesh
+from rgb2cad.pipeline.render.builtin_objects import builtin_mesh
 
 
 def _pose(seed: int = 0) -> np.ndarray:
@@ -79,13 +79,13 @@ def test_placement_on_the_silhouette_of_the_true_pose_finds_its_translation():
 
 
 def test_distinct_candidates_skip_near_copies_and_keep_the_order():
-    from rgb2cad.pipeline.estimate import _Candidate, distinct_candidates
+    from rgb2cad.pipeline.estimate.search import Candidate, distinct_candidates
 
-    def posed(deg: float, x: float = 0.0) -> _Candidate:
+    def posed(deg: float, x: float = 0.0) -> Candidate:
         pose = np.eye(4)
         pose[:3, :3] = cv2.Rodrigues(np.array([0.0, np.radians(deg), 0.0]))[0]
         pose[:3, 3] = (x, 0.0, 2.0)
-        return _Candidate(pose, 1.0)
+        return Candidate(pose, 1.0)
 
     # 5 degrees from the first is a copy; 15 degrees, or 0.2 (10% of the depth) across, is not.
     cands = [posed(0), posed(5), posed(15), posed(0, x=0.2), posed(30)]

@@ -22,10 +22,10 @@ from rgb2cad.cache.render_index import read_render_index
 from rgb2cad.cache.shards import RGBD, Shard, check_shard
 from rgb2cad.cli import main as cli
 from rgb2cad.geometry.camera import backproject_depth, invert_pose, pixel_rays, project
-from rgb2cad.pipeline.builtin_objects import write_builtin_objects
 from rgb2cad.pipeline.meshes import file_sha256
 from rgb2cad.pipeline.render import RenderOptions, render_cache
-from rgb2cad.pipeline.render_config import RenderConfig
+from rgb2cad.pipeline.render.builtin_objects import write_builtin_objects
+from rgb2cad.pipeline.render.config import RenderConfig
 
 QUIET = RenderOptions(progress=False)
 
@@ -172,7 +172,7 @@ if job["object_id"] == "mug":
     os.kill(os.getpid(), signal.SIGSEGV)
 if job["object_id"] == "hammer":
     time.sleep(120)
-from rgb2cad.pipeline.blender_worker import main
+from rgb2cad.worker.blender import main
 sys.exit(main(Path(sys.argv[1])))
 """
 
@@ -271,7 +271,7 @@ def test_a_second_render_into_a_cache_in_use_stops_with_a_clear_error(tmp_path):
 
 
 def test_rgbd_views_are_aligned_with_the_object_depth(tmp_path):
-    from rgb2cad.pipeline.appearance import RGBDConfig
+    from rgb2cad.pipeline.render.appearance import RGBDConfig
 
     cad_dir = write_builtin_objects(tmp_path / "cad", ["chair"])
     rgbd = RGBDConfig(views=3, size=64, samples=4, clutter=3)

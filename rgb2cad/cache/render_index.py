@@ -50,3 +50,29 @@ def read_render_index(cache_dir: Path) -> list[CacheEntry]:
     return [CacheEntry(oid, cache_dir / e["shard"], e["mesh_path"], int(e["num_views"]),
                        cache_dir / e["rgbd_shard"] if e.get("rgbd_shard") else None)
             for oid, e in sorted(objects.items())]
+
+
+PAIRS_FOLDER = "pix3d_pairs"  # under the cache: pairs shards and their index
+PAIRS_INDEX_NAME = "index.json"
+
+
+def write_pairs_index(pairs_dir: Path, root: Path, shards: list[Path]) -> None:
+    """Record in pairs_dir/index.json which shards (in pairs_dir) hold the pairs of the Pix3D
+    folder `root`, keeping the entries of other folders."""
+    path = Path(pairs_dir) / PAIRS_INDEX_NAME
+    index = json.loads(path.read_text()) if path.is_file() else {}
+    index[str(Path(root).resolve())] = sorted(Path(s).name for s in shards)
+    write_text_atomic(path, json.dumps(index, indent=1, sort_keys=True) + "\n")
+
+
+def read_pairs_index(pairs_dir: Path, root: Path) -> list[Path] | None:
+    """The pairs shards of the Pix3D folder `root` in pairs_dir (absolute), or None where
+    they were never rendered there."""
+    path = Path(pairs_dir) / PAIRS_INDEX_NAME
+    if not path.is_file():
+        return None
+    try:
+        names = json.loads(path.read_text()).get(str(Path(root).resolve()))
+    except ValueError as exc:
+        raise ValueError(f"{path}: damaged index ({exc}); render the pairs again") from None
+    return None if names is None else [Path(pairs_dir) / n for n in names]

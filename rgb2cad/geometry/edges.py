@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.depth_raster import depth_map
-from rgb2cad.model.augment import scale_crop_matrix
 
 
 @dataclass(frozen=True)

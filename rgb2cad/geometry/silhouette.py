@@ -6,7 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from rgb2cad.model.augment import scale_crop_matrix
+from rgb2cad.geometry.crop import scale_crop_matrix
 
 _SUBPIXEL_BITS = 4  # cv2.fillPoly's fixed-point shift
 

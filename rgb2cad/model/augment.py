@@ -9,21 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-
-def scale_crop_matrix(x0: float, y0: float, crop: float, out_size: int) -> np.ndarray:
-    """(3, 3) pixel map from an image to the `out_size` square resampled from its square crop
-    with top-left pixel centre (x0, y0) and side `crop` pixels, in OpenCV pixel coordinates
-    (pixel centres at integers): u' = (u - x0 + 0.5) * s - 0.5 with s = out_size / crop."""
-    s = out_size / crop
-    return np.array([[s, 0.0, (0.5 - x0) * s - 0.5], [0.0, s, (0.5 - y0) * s - 0.5],
-                     [0.0, 0.0, 1.0]])
-
-
-def warp(image: np.ndarray, new_from_old: np.ndarray, out_size: int, nearest: bool) -> np.ndarray:
-    """Resample `image` (H, W[, C]) through the pixel map (3, 3) onto an out_size square."""
-    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-    return cv2.warpAffine(image, new_from_old[:2], (out_size, out_size), flags=flags,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+from rgb2cad.geometry.crop import scale_crop_matrix
 
 
 def random_scale_crop(rng: np.random.Generator, height: int, width: int, out_size: int,

@@ -6,6 +6,7 @@ Both are torch files of plain tensors and JSON strings, loaded with weights_only
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from pathlib import Path
 
@@ -67,3 +68,8 @@ def load_model(run: Path, device: str = "cpu") -> LoadedModel:
     net.load_state_dict(blob["state_dict"])
     net.to(device).eval()
     return LoadedModel(net, blob["rgb_branch"], json.loads(blob["train_config"]), path)
+
+
+def model_sha256(model: LoadedModel) -> str:
+    """The SHA-256 of the model file: what a repository records of the model it came from."""
+    return hashlib.sha256(model.path.read_bytes()).hexdigest()

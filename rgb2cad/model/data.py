@@ -15,17 +15,11 @@ import cv2
 import numpy as np
 import torch
 
-from rgb2cad.cache.render_index import read_render_index
+from rgb2cad.cache.render_index import PAIRS_FOLDER, read_pairs_index, read_render_index
 from rgb2cad.cache.shards import Shard
+from rgb2cad.geometry.crop import scale_crop_matrix, warp
 from rgb2cad.geometry.viewpoint import geodesic_distances
-from rgb2cad.model.augment import (
-    inplane_zoom,
-    jitter_colour,
-    random_scale_crop,
-    scale_crop_matrix,
-    sensor_noise,
-    warp,
-)
+from rgb2cad.model.augment import inplane_zoom, jitter_colour, random_scale_crop, sensor_noise
 
 
 class DataError(ValueError):
@@ -173,9 +167,11 @@ def rgbd_source(spec: str, cache_dir: Path) -> RGBDSource:
     if kind == "folder":
         return FolderRGBD(Path(arg))
     if kind == "pix3d":
-        from rgb2cad.pipeline.pix3d import pix3d_rgbd_source
-
-        return pix3d_rgbd_source(Path(arg), cache_dir)
+        shards = read_pairs_index(Path(cache_dir) / PAIRS_FOLDER, Path(arg))
+        if not shards:
+            raise DataError(f"{arg}: no Pix3D pairs in {Path(cache_dir) / PAIRS_FOLDER}; run "
+                            f"`rgb2cad render --pix3d-pairs {arg} --out {cache_dir}` first")
+        return ShardRGBD(shards)
     raise DataError(f"--rgbd {spec!r}: expected synthetic, folder:DIR or pix3d:DIR")
 
 

@@ -197,13 +197,36 @@ def _read_log(path: Path, upto: int) -> list[str]:
     return lines
 
 
+@dataclass
+class TrainSummary:
+    model_path: Path  # RUN/model.pt, for export and estimate
+    steps: int  # the step the run ended at (config.steps, or earlier at a time budget)
+    seconds: float  # this process's training time
+
+
+def _resume(net, optimizer, checkpoint_path: Path, config: TrainConfig, device,
+            run_dir: Path, resume: bool) -> int:
+    """Load the checkpoint into net and optimizer where resuming; the step to start at."""
+    if resume and checkpoint_path.exists():
+        state = torch.load(checkpoint_path, map_location=device, weights_only=True)
+        if state["config"] != config.to_json():
+            log.warning("resuming with a config that differs from the checkpoint's")
+        net.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        log.info("resuming %s at step %d", run_dir, int(state["step"]))
+        return int(state["step"])
+    if resume:
+        log.warning("%s: nothing to resume; starting a new run", run_dir)
+    return 0
+
+
 def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = False,
           progress: bool = True, stop_after: int | None = None,
-          max_seconds: float | None = None) -> Path:
-    """Train and write RUN/{config.json, log.jsonl, checkpoint.pt, model.pt, losses.png};
-    returns the model path. `stop_after` ends the run early at that step, as an interruption
-    would (the checkpoint is written; `resume` continues it exactly); `max_seconds` ends it
-    once that much time has passed (a time budget)."""
+          max_seconds: float | None = None) -> TrainSummary:
+    """Train and write RUN/{config.json, log.jsonl, checkpoint.pt, model.pt, losses.png}.
+    `stop_after` ends the run early at that step, as an interruption would (the checkpoint
+    is written; `resume` continues it exactly); `max_seconds` ends it once that much time
+    has passed (a time budget)."""
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
@@ -224,17 +247,7 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     net.to(device)
     set_training(net, True)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
-    start = 0
-    if resume and checkpoint_path.exists():
-        state = torch.load(checkpoint_path, map_location=device, weights_only=True)
-        if state["config"] != config.to_json():
-            log.warning("resuming with a config that differs from the checkpoint's")
-        net.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        start = int(state["step"])
-        log.info("resuming %s at step %d", run_dir, start)
-    elif resume:
-        log.warning("%s: nothing to resume; starting a new run", run_dir)
+    start = _resume(net, optimizer, checkpoint_path, config, device, run_dir, resume)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(config.to_json() + "\n")
     log_path = run_dir / "log.jsonl"
@@ -250,6 +263,7 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     bar = tqdm(total=config.steps, initial=start, unit="step", disable=not progress,
                dynamic_ncols=True)
     t0 = time.perf_counter()
+    step = start - 1
     with open(log_path, "a") as log_file:
         for step, batch in enumerate(loader, start=start):
             phase = config.phase(step)
@@ -280,7 +294,7 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     model_path = save_model(run_dir, net, "depth_net" if config.mode == "baseline-a"
                             else "rgb_net", config.to_json())
     plot_losses(log_path, run_dir / "losses.png")
-    return model_path
+    return TrainSummary(model_path, step + 1, time.perf_counter() - t0)
 
 
 def plot_losses(log_path: Path, png_path: Path) -> None:

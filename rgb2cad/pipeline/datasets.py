@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 
 from rgb2cad.geometry.camera import project, transform_points
+from rgb2cad.geometry.crop import bbox_of_mask
+from rgb2cad.images import InputError, read_image
 
 log = logging.getLogger(__name__)
 
@@ -41,25 +43,16 @@ class Instance:
 
     def read(self, modality: str) -> np.ndarray:
         """The colour image (H, W, 3) uint8 or the depth map (H, W) float32 in CAD units."""
-        from rgb2cad.pipeline.estimate import EstimateError, read_image
-
         if modality == "rgb":
             if self.image is None:
-                raise EstimateError(f"instance of {self.object_id} has no colour image")
+                raise InputError(f"instance of {self.object_id} has no colour image")
             return read_image(self.image)
         if self.depth is None:
-            raise EstimateError(f"{self.image}: no depth image; evaluate with --modality rgb")
+            raise InputError(f"{self.image}: no depth image; evaluate with --modality rgb")
         depth = cv2.imread(str(self.depth), cv2.IMREAD_UNCHANGED)
         if depth is None:
-            raise EstimateError(f"{self.depth}: unreadable depth image")
+            raise InputError(f"{self.depth}: unreadable depth image")
         return depth.astype(np.float32) * self.depth_scale
-
-
-def bbox_of_mask(mask: np.ndarray) -> tuple[float, float, float, float] | None:
-    rows, cols = np.nonzero(mask)
-    if len(rows) == 0:
-        return None
-    return float(cols.min()), float(rows.min()), float(cols.max()), float(rows.max())
 
 
 def bbox_of_projection(vertices: np.ndarray, K: np.ndarray, cam_from_obj: np.ndarray,

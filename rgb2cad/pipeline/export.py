@@ -7,10 +7,9 @@ For every object: 20 views of the render cache spread over the view sphere, bran
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from rgb2cad.cache.render_index import CacheEntry, read_render_index
 from rgb2cad.cache.repository import ObjectRepository, list_objects, read_attrs, write_object
 from rgb2cad.cache.shards import Shard
 from rgb2cad.geometry.camera import backproject_pixels
-from rgb2cad.model.checkpoint import LoadedModel, load_model
+from rgb2cad.model.checkpoint import LoadedModel, load_model, model_sha256
 from rgb2cad.model.data import object_size
 from rgb2cad.model.encoding import encode_depth
 
@@ -63,10 +62,6 @@ def pick_views(cam_from_obj: np.ndarray, distance: np.ndarray, n: int) -> np.nda
     return np.array(chosen)
 
 
-def model_sha256(model: LoadedModel) -> str:
-    return hashlib.sha256(model.path.read_bytes()).hexdigest()
-
-
 @torch.no_grad()
 def describe_depth_views(model: LoadedModel, depths: np.ndarray, K: np.ndarray,
                          poses: np.ndarray, keypoints: int):
@@ -76,8 +71,9 @@ def describe_depth_views(model: LoadedModel, depths: np.ndarray, K: np.ndarray,
     global descriptors (V, C) of each view cropped around the object exactly as a photo is
     (`estimate.photo_features`), so that the template baseline compares like with like.
     """
-    from rgb2cad.pipeline.datasets import bbox_of_mask
-    from rgb2cad.pipeline.estimate import EstimateConfig, photo_features
+    from rgb2cad.geometry.crop import bbox_of_mask
+    from rgb2cad.pipeline.estimate.config import EstimateConfig
+    from rgb2cad.pipeline.estimate.features import photo_features
 
     net = model.depth_net
     device = next(net.parameters()).device
@@ -126,12 +122,23 @@ def _outline_mesh(cad_dir: Path, entry: CacheEntry, max_faces: int, seed: int = 
     return mesh.vertices[used], inverse.reshape(-1, 3)
 
 
+@dataclass
+class ExportSummary:
+    exported: list[str] = field(default_factory=list)  # object ids written now
+    skipped: list[str] = field(default_factory=list)  # object ids already complete there
+    failed: dict[str, str] = field(default_factory=dict)  # object id -> reason
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
 def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
                       object_ids: list[str] | None = None,
                       config: ExportConfig = ExportConfig(), force: bool = False,
-                      progress: bool = True, device: str = "cpu") -> dict:
-    """Write (or complete) the repository at out_path; returns {"exported", "skipped",
-    "failed": {id: reason}}."""
+                      progress: bool = True, device: str = "cpu") -> ExportSummary:
+    """Write (or complete) the repository at out_path with the model of run_dir, from the
+    render cache at cache_dir; one object's failure never loses the others."""
     from tqdm import tqdm
 
     model = load_model(run_dir, device)
@@ -146,15 +153,15 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
         out_path.unlink()
     entries = {e.object_id: e for e in read_render_index(cache_dir)}
     cad_dir = Path(json.loads((Path(cache_dir) / "index.json").read_text())["cad_dir"])
-    summary = {"exported": [], "skipped": [], "failed": {}}
+    summary = ExportSummary()
     wanted = object_ids or sorted(entries)
     for oid in wanted:
         if oid not in entries:
-            summary["failed"][oid] = (f"unknown object id {oid!r}: not in {cache_dir}/index.json")
-            log.error("%s", summary["failed"][oid])
+            summary.failed[oid] = (f"unknown object id {oid!r}: not in {cache_dir}/index.json")
+            log.error("%s", summary.failed[oid])
     done = set(list_objects(out_path))
     todo = [o for o in wanted if o in entries and o not in done]
-    summary["skipped"] = [o for o in wanted if o in done]
+    summary.skipped = [o for o in wanted if o in done]
     file_attrs = {"model_path": str(model.path), "model_sha256": sha,
                   "train_config": json.dumps(model.train_config),
                   "export_config": json.dumps(dataclasses.asdict(config)),
@@ -175,8 +182,8 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
             write_object(out_path, ObjectRepository(oid, desc, xyz, view, score, poses[views],
                                                     K, global_, verts, faces, size, up_axis),
                          file_attrs)
-            summary["exported"].append(oid)
+            summary.exported.append(oid)
         except Exception as exc:  # one object's failure never loses the rest of the batch
-            summary["failed"][oid] = f"{entry.shard_path}: {type(exc).__name__}: {exc}"
-            log.error("%s: %s", oid, summary["failed"][oid])
+            summary.failed[oid] = f"{entry.shard_path}: {type(exc).__name__}: {exc}"
+            log.error("%s: %s", oid, summary.failed[oid])
     return summary

@@ -27,10 +27,16 @@ from rgb2cad.cache.atomic import remove_stale_temporaries, write_text_atomic
 from rgb2cad.cache.lock import exclusive_lock
 from rgb2cad.cache.render_index import write_render_index
 from rgb2cad.cache.shards import DEPTH, RGBD, ShardKind, cache_key, check_shard
-from rgb2cad.pipeline.appearance import RGBDConfig
-from rgb2cad.pipeline.meshes import CadFile, MeshError, file_sha256, find_cad_files, load_mesh
-from rgb2cad.pipeline.render_config import RenderConfig
-from rgb2cad.pipeline.render_jobs import (
+from rgb2cad.pipeline.meshes import (
+    CadFile,
+    MeshError,
+    file_sha256,
+    find_cad_files,
+    load_mesh,
+)
+from rgb2cad.pipeline.render.appearance import RGBDConfig
+from rgb2cad.pipeline.render.config import RenderConfig
+from rgb2cad.pipeline.render.jobs import (
     ObjectJob,
     RenderError,
     depth_plan,
@@ -99,12 +105,8 @@ def render_cache(
         return _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd)
 
 
-def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> RenderSummary:
-    config = config or RenderConfig()
-    options = options or RenderOptions()
-    rgbd = rgbd or RGBDConfig()
-    start = time.perf_counter()
-    cad_dir, out_dir = Path(cad_dir).resolve(), Path(out_dir)
+def _prepare(out_dir: Path, config: RenderConfig, rgbd: RGBDConfig) -> None:
+    """Folders made, what an interrupted run left half-written removed, settings written."""
     for folder in SHARD_FOLDERS.values():
         (out_dir / folder).mkdir(parents=True, exist_ok=True)
     stale = sum(remove_stale_temporaries(out_dir / f) for f in SHARD_FOLDERS.values())
@@ -115,12 +117,13 @@ def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> Rend
                 "rgbd_config": json.loads(rgbd.to_json())}
     write_text_atomic(out_dir / "render_config.json", json.dumps(settings, indent=1) + "\n")
 
-    cad_files = find_cad_files(cad_dir)
-    if not cad_files:
-        raise MeshError(f"{cad_dir}: no CAD files (obj, ply, stl, off, glb, gltf) found")
-    summary = RenderSummary()
-    config_json = config.to_json()
-    kinds = [(DEPTH, config_json, config.num_views())]
+
+def _plan(cad_files: list[CadFile], out_dir: Path, config: RenderConfig, rgbd: RGBDConfig,
+          options: RenderOptions, summary: RenderSummary):
+    """The index entry of every readable CAD file, and the shards still to render (one task
+    per distinct mesh content and kind). Objects with nothing to render go to summary.cached,
+    unreadable files to summary.failed."""
+    kinds = [(DEPTH, config.to_json(), config.num_views())]
     if rgbd.views > 0:
         kinds.append((RGBD, rgbd.to_json(), rgbd.views))
     entries: dict[str, dict] = {}
@@ -154,6 +157,30 @@ def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> Rend
             entries[cad.object_id]["rgbd_views"] = rgbd.views
         if not fresh:
             summary.cached.append(cad.object_id)
+    return entries, tasks
+
+
+def _failure_reason(exc: Exception, path: Path) -> str:
+    if isinstance(exc, MeshError):
+        return str(exc)
+    if isinstance(exc, RenderError):
+        return f"{path}: {exc}"
+    return f"{path}: unexpected {type(exc).__name__}: {exc}"
+
+
+def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> RenderSummary:
+    config = config or RenderConfig()
+    options = options or RenderOptions()
+    rgbd = rgbd or RGBDConfig()
+    start = time.perf_counter()
+    cad_dir, out_dir = Path(cad_dir).resolve(), Path(out_dir)
+    _prepare(out_dir, config, rgbd)
+    cad_files = find_cad_files(cad_dir)
+    if not cad_files:
+        raise MeshError(f"{cad_dir}: no CAD files (obj, ply, stl, off, glb, gltf) found")
+    summary = RenderSummary()
+    config_json = config.to_json()
+    entries, tasks = _plan(cad_files, out_dir, config, rgbd, options, summary)
     pending = {oid for task in tasks.values() for oid in (c.object_id for c, _ in task.objects)}
     ready = {oid: e for oid, e in entries.items() if oid not in pending}
     write_render_index(out_dir, config_json, cad_dir, ready, summary.failed)
@@ -184,17 +211,11 @@ def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> Rend
         futures = {pool.submit(run, task): task for task in tasks.values()}
         for future in as_completed(futures):
             task = futures[future]
-            first, _ = task.objects[0]
             try:
                 summary.views_rendered += future.result()
                 reason = None
             except Exception as exc:  # a bad mesh, a Blender crash or anything else: one object
-                if isinstance(exc, MeshError):
-                    reason = str(exc)
-                elif isinstance(exc, RenderError):
-                    reason = f"{first.path}: {exc}"
-                else:
-                    reason = f"{first.path}: unexpected {type(exc).__name__}: {exc}"
+                reason = _failure_reason(exc, task.objects[0][0].path)
                 log.error("%s", reason)
             for i, (cad, _) in enumerate(task.objects):
                 oid = cad.object_id

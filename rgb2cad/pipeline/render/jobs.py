@@ -16,15 +16,15 @@ import numpy as np
 
 from rgb2cad.cache.shards import DEPTH, PAIRS, RGBD, ShardKind, ShardMeta, ShardWriter
 from rgb2cad.geometry.camera import invert_pose, opencv_from_blender_camera
-from rgb2cad.pipeline.appearance import RGBDConfig, rgbd_plan
-from rgb2cad.pipeline.blender_worker import PROGRESS_PREFIX
-from rgb2cad.pipeline.exr import read_exr_depth, read_exr_rgbd
 from rgb2cad.pipeline.meshes import Mesh
-from rgb2cad.pipeline.render_config import RenderConfig, view_grid
+from rgb2cad.pipeline.render.appearance import RGBDConfig, rgbd_plan
+from rgb2cad.pipeline.render.config import RenderConfig, view_grid
+from rgb2cad.pipeline.render.exr import read_exr_depth, read_exr_rgbd
+from rgb2cad.worker.protocol import PROGRESS_PREFIX, WORKER_MODULE
 
 
 def default_worker_argv() -> list[str]:
-    return [sys.executable, "-m", "rgb2cad.pipeline.blender_worker"]
+    return [sys.executable, "-m", WORKER_MODULE]
 
 
 class RenderError(RuntimeError):

@@ -1,7 +1,7 @@
 """Blender worker process: the one module that imports bpy.
 
-Run as `python -m rgb2cad.pipeline.blender_worker JOB_DIR`. JOB_DIR holds `job.json` and the
-mesh arrays `mesh.npz` written by `rgb2cad.pipeline.render_jobs`; the worker renders one
+Run as `python -m rgb2cad.worker.blender JOB_DIR` (worker.protocol). JOB_DIR holds `job.json` and
+the mesh arrays `mesh.npz` written by `rgb2cad.pipeline.render.jobs`; the worker renders one
 multilayer EXR per view into JOB_DIR/exr and writes JOB_DIR/result.json last. It prints
 `RGB2CAD_VIEW i` on stdout after each view; everything Blender itself prints goes to /dev/null
 so that the parent can read progress from the pipe.
@@ -17,8 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from rgb2cad.geometry.camera import opencv_from_blender_camera
-
-PROGRESS_PREFIX = "RGB2CAD_VIEW"
+from rgb2cad.worker.protocol import PROGRESS_PREFIX, WORKER_MODULE
 
 
 def _build_mesh(bpy, vertices: np.ndarray, faces: np.ndarray):
@@ -267,5 +266,5 @@ if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--bare-loop":
         sys.exit(bare_loop(Path(sys.argv[2])))
     if len(sys.argv) != 2:
-        sys.exit("usage: python -m rgb2cad.pipeline.blender_worker [--bare-loop] JOB_DIR")
+        sys.exit(f"usage: python -m {WORKER_MODULE} [--bare-loop] JOB_DIR")
     sys.exit(main(Path(sys.argv[1])))

@@ -17,7 +17,7 @@ import numpy as np
 
 from rgb2cad.geometry.camera import intrinsics_from_fov, invert_pose
 from rgb2cad.geometry.viewpoint import look_at_pose
-from rgb2cad.pipeline.render_config import fit_distance
+from rgb2cad.pipeline.render.config import fit_distance
 
 
 @dataclass(frozen=True)

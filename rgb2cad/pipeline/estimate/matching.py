@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass
+
 import numpy as np
+
+from rgb2cad.cache.repository import ObjectRepository
+from rgb2cad.pipeline.estimate.config import MatchConfig
+from rgb2cad.pipeline.estimate.features import PhotoFeatures
 
 
 def match_descriptors(query: np.ndarray, repo: np.ndarray, repo_xyz: np.ndarray,
@@ -53,3 +60,43 @@ def voted_views(sim: np.ndarray, repo_view: np.ndarray) -> np.ndarray:
     Returns the view indices (V,), ties in index order."""
     votes = np.bincount(repo_view[sim.argmax(axis=1)], minlength=int(repo_view.max()) + 1)
     return np.argsort(-votes, kind="stable")
+
+
+@dataclass
+class Matches:
+    """A photo's keypoints matched to one object's repository (match_object)."""
+
+    repo: ObjectRepository
+    q: np.ndarray  # (M,) indices into the photo's keypoints
+    r: np.ndarray  # (M,) indices into the repository's keypoints
+    score: float  # the sum of the matches' similarities: ranks objects before any PnP
+    views: np.ndarray  # (V,) repository views, most voted first
+    seconds: float
+
+
+def match_object(features: PhotoFeatures, repo: ObjectRepository,
+                 config: MatchConfig) -> Matches:
+    """Matches of a photo's keypoints to the keypoints of one object's most voted views."""
+    t0 = time.perf_counter()
+    sim_all = features.descriptors @ repo.descriptors.T
+    views = voted_views(sim_all, repo.view) if sim_all.size else np.zeros(0, int)
+    q, r, sim = match_descriptors(features.descriptors, repo.descriptors, repo.xyz, repo.size,
+                                  config.ratio, repo_view=repo.view,
+                                  vote_views=config.vote_views, sim=sim_all, view_order=views)
+    return Matches(repo, q, r, float(sim.sum()), views, time.perf_counter() - t0)
+
+
+def view_hypotheses(features: PhotoFeatures, matched: Matches,
+                    config: MatchConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(query, repository) index arrays of the matches to each of the view_hypotheses most
+    voted repository views alone."""
+    repo = matched.repo
+    if config.view_hypotheses <= 0 or len(features.descriptors) == 0:
+        return []
+    hypotheses = []
+    for v in matched.views[:config.view_hypotheses]:
+        sel = np.flatnonzero(repo.view == v)
+        q, r, _ = match_descriptors(features.descriptors, repo.descriptors[sel], repo.xyz[sel],
+                                    repo.size, config.ratio)
+        hypotheses.append((q, sel[r]))
+    return hypotheses

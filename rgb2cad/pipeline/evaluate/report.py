@@ -9,9 +9,10 @@ import numpy as np
 
 from rgb2cad.cache.atomic import write_text_atomic
 from rgb2cad.cache.repository import ObjectRepository
-from rgb2cad.pipeline.estimate import read_image
-from rgb2cad.pipeline.evaluate import InstanceResult, markdown_table
-from rgb2cad.pipeline.overlay import draw_estimate, write_png
+from rgb2cad.images import read_image
+from rgb2cad.pipeline.estimate.overlay import draw_estimate, write_png
+from rgb2cad.pipeline.evaluate.run import InstanceResult
+from rgb2cad.pipeline.evaluate.tables import markdown_table
 
 
 def _table_html(markdown: str) -> str:

@@ -14,9 +14,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from rgb2cad.pipeline.datasets import bbox_of_mask
-
-Box = tuple[float, float, float, float]  # x0, y0, x1, y1 in image pixels
+from rgb2cad.geometry.crop import Box, bbox_of_mask
 
 
 def keypoint_map_box(prob_map: np.ndarray, crop_from_image: np.ndarray, input_size: int,

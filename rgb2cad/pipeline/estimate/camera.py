@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -75,3 +76,19 @@ def camera_for_image(width: int, height: int, K: str | None = None, camera: Path
                     "%.0f-degree horizontal field of view; poses will be off in scale and "
                     "perspective", DEFAULT_FOV_DEG)
     return default_K(width, height)
+
+
+@dataclass(frozen=True)
+class CameraOptions:
+    """Where a batch's intrinsics come from, in order of precedence: `K` ("fx,fy,cx,cy"),
+    a `camera` JSON file, `focal_mm` with `sensor_mm`, else a stated default."""
+
+    K: str | None = None
+    camera: Path | None = None
+    focal_mm: float | None = None
+    sensor_mm: float | None = None
+
+    def for_image(self, width: int, height: int, warn: bool = True) -> np.ndarray:
+        """K (3, 3) for one width x height image; CameraError where the options are off."""
+        return camera_for_image(width, height, self.K, self.camera, self.focal_mm,
+                                self.sensor_mm, warn)

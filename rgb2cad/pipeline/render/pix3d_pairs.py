@@ -3,7 +3,8 @@ rendered at the annotated pose through the same crop (the paper's protocol for b
 
 Only the pixel alignment of photo and depth is used in training; the pose annotation serves
 to render the depth. Pairs are content-addressed shards (`pairs` kind, docs/formats.md) under
-CACHE/pix3d_pairs/, rendered on first use.
+CACHE/pix3d_pairs/, rendered by `rgb2cad render --pix3d-pairs DIR`; their index.json tells
+training (`--rgbd pix3d:DIR`) which shards belong to which Pix3D folder.
 """
 
 from __future__ import annotations
@@ -16,19 +17,21 @@ from pathlib import Path
 
 import numpy as np
 
+from rgb2cad.cache.render_index import write_pairs_index
 from rgb2cad.cache.shards import PAIRS, cache_key, check_shard
-from rgb2cad.model.augment import warp
+from rgb2cad.geometry.crop import crop_matrix, warp
+from rgb2cad.images import read_image
 from rgb2cad.pipeline.datasets import Instance, load_pix3d
-from rgb2cad.pipeline.estimate import EstimateConfig, crop_matrix, read_image
 from rgb2cad.pipeline.meshes import MeshError, file_sha256, load_mesh
-from rgb2cad.pipeline.render_jobs import ObjectJob, RenderError, pairs_plan, render_object
+from rgb2cad.pipeline.render.jobs import ObjectJob, RenderError, pairs_plan, render_object
 
 log = logging.getLogger(__name__)
 
 
 def render_pix3d_pairs(root: Path, out_dir: Path, size: int = 224, margin: float = 1.4,
                        progress: bool = True) -> list[Path]:
-    """Render (or find) the pairs shards of every Pix3D model; returns their paths."""
+    """Render (or find) the pairs shards of every Pix3D model of the folder `root` into
+    out_dir and record them in its index; returns their paths."""
     from tqdm import tqdm
 
     root, out_dir = Path(root), Path(out_dir)
@@ -37,7 +40,6 @@ def render_pix3d_pairs(root: Path, out_dir: Path, size: int = 224, margin: float
     for inst in instances:
         by_model.setdefault(inst.object_id, []).append(inst)
     out_dir.mkdir(parents=True, exist_ok=True)
-    crop_config = EstimateConfig(size=size, margin=margin)
     shards = []
     for object_id, group in tqdm(sorted(by_model.items()), unit="model", disable=not progress):
         mesh_path = next((p for p in model_dir.glob(f"{object_id}.*")
@@ -62,7 +64,7 @@ def render_pix3d_pairs(root: Path, out_dir: Path, size: int = 224, margin: float
             except ValueError as exc:
                 log.error("%s", exc)
                 continue
-            crop_from_image = crop_matrix(rgb.shape[1], rgb.shape[0], inst.bbox, crop_config)
+            crop_from_image = crop_matrix(rgb.shape[1], rgb.shape[0], inst.bbox, size, margin)
             crops.append(warp(rgb, crop_from_image, size, nearest=False))
             Ks.append(crop_from_image @ inst.K)
             poses.append(inst.cam_from_obj)
@@ -79,14 +81,5 @@ def render_pix3d_pairs(root: Path, out_dir: Path, size: int = 224, margin: float
         except (MeshError, RenderError) as exc:
             log.error("%s: %s", mesh_path, exc)
             shards.pop()
+    write_pairs_index(out_dir, root, shards)
     return shards
-
-
-def pix3d_rgbd_source(root: Path, cache_dir: Path):
-    """The `pix3d:DIR` source of training pairs (rendered into CACHE/pix3d_pairs on first use)."""
-    from rgb2cad.model.data import DataError, ShardRGBD
-
-    shards = render_pix3d_pairs(root, Path(cache_dir) / "pix3d_pairs")
-    if not shards:
-        raise DataError(f"{root}: no Pix3D pairs could be made (see the errors above)")
-    return ShardRGBD(shards)

@@ -1,0 +1,148 @@
+"""Settings of estimation, grouped by the stage they steer (docs/method.md has the why and
+docs/benchmarks.md the measurements behind each default)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Keypoints of the photo, matching to the repository, RANSAC + PnP."""
+
+    keypoints: int = 200  # top-scoring cells of the photo
+    min_score: float = 0.5  # ...among those the KPN calls keypoints (probability >= 0.5)
+    ratio: float = 1.0  # 3D-aware ratio test of matching; 1 switches it off
+    vote_views: int = 2  # match only to the keypoints of the most voted repository views
+    threshold_cells: float = 2.0  # RANSAC reprojection threshold, in cells of the crop
+    iterations: int = 2000
+    min_inliers: int = 6
+    pnp_candidates: int = 5  # objects of a catalogue, best matching first, that get a PnP
+    refine: bool = True
+    # Besides the PnP on the voted views' matches, one PnP on each of this many most voted
+    # views alone (for the pnp_candidates only).
+    view_hypotheses: int = 8
+    # RANSAC iterations of each view hypothesis: where a view's matches hold no consensus
+    # (another object, a wrong view) USAC runs them all, so fewer keep 9 PnPs cheap.
+    hypothesis_iterations: int = 300
+
+
+@dataclass(frozen=True)
+class VerifyConfig:
+    """The choice among pose hypotheses by how well each fits the photo: the model's
+    silhouette against the keypoint map, times the descriptors' agreement."""
+
+    enabled: bool = True  # False: the most inliers win
+    # Fits use the outline mesh coarsened (vertex clustering) to at most this many faces: a
+    # silhouette on the 16 x 16 grid needs no more, and a search fits a pose some 500 times.
+    fit_faces: int = 2000
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """The search for the best-fitting pose (beyond the paper): the repository views'
+    rotations placed on the keypoint map join the PnP hypotheses, and the `candidates` best
+    are refined by a local search of the fit, `evaluations` fits each. Needs verify; 0
+    candidates switches the search (placements, edges and templates included) off."""
+
+    candidates: int = 3
+    evaluations: int = 150
+
+
+@dataclass(frozen=True)
+class EdgeConfig:
+    """The edge search on a colour photo (beyond the paper, geometry.edges): the `candidates`
+    best distinct candidates, aligned by `icp` iterations of edge ICP, are searched again for
+    the edges' score x fit ** fit_power x region agreement ** RegionConfig.power:
+    `evaluations` scores each with the broad tolerance, then the `keep` best
+    `refine_evaluations` more with the sharp one. 0 candidates switches it off."""
+
+    candidates: int = 6
+    evaluations: int = 20
+    keep: int = 3
+    refine_evaluations: int = 80  # with the region in the score, 40 left it unconverged
+    tau_px: tuple[float, float] = (4.0, 2.0)  # tolerance of the broad and sharp stages
+    # Edges come from the outline mesh coarsened to at most this many faces (their
+    # visibility from the fit_faces one): a 30k-face scan costs 25 ms a score, 5k about 4.
+    faces: int = 5000
+    icp: int = 8
+    # The fit's keypoint map and descriptors are coarse on thin objects and mislead where
+    # the network is weakly trained: they weigh less than the edges.
+    fit_power: float = 0.25
+    # "evidence" (geometry.edges.edge_evidence): the log-likelihood ratio of the photo's
+    # edges at the model's against chance, over the box's perimeter, through a logistic;
+    # "mean": the mean agreement over the visible edge points, which favours poses that hide
+    # faint creases. `show` is the share of contour and of crease points assumed to show.
+    score: str = "evidence"
+    show: tuple[float, float] = (0.9, 0.5)
+    canny: tuple[float, float] = (15.0, 45.0)  # low enough for faint creases
+
+
+@dataclass(frozen=True)
+class RegionConfig:
+    """The region agreement of the model's silhouette with the photo's colours
+    (geometry.region): edges weigh the outline's shape, the region whether object or
+    background lies inside it."""
+
+    power: float = 2.0  # the edge search's score is times region ** power; 0 switches it off
+    band_px: int = 3  # the rim it compares, at the fits' resolution (128 px for 256)
+    rank_starts: bool = True  # the edge search's starts chosen by fit x region ** power
+    # The edge templates' best matches ranked by their score x region ** power before the
+    # distinct ones are kept: the templates' edges alone rank a half-turned thin tool alike.
+    rank_templates: bool = True
+
+
+@dataclass(frozen=True)
+class TemplateConfig:
+    """Edge templates (beyond the paper, geometry.edge_templates): the model's edges from
+    `views` directions over the sphere at `rolls` turns each, fitted to the object's box and
+    scored on the photo's edges; the `candidates` best join the edge search's starts. They
+    need a box; 0 candidates switches them off."""
+
+    candidates: int = 8
+    views: int = 400
+    rolls: int = 72
+    points: int = 96
+
+
+@dataclass(frozen=True)
+class LocateConfig:
+    """A colour photo without a box: the keypoint map of the whole photo gives a coarse box
+    that GrabCut, started from it grown by `grow`, tightens (pipeline.estimate.locate)."""
+
+    enabled: bool = True
+    grow: float = 1.2
+    grabcut_iterations: int = 4
+
+
+@dataclass(frozen=True)
+class EstimateConfig:
+    size: int = 256  # network input side: 16 x 16 = 256 cells, at least the 200 keypoints
+    margin: float = 2.0  # crop side = margin x the box's longer side
+    matching: MatchConfig = field(default_factory=MatchConfig)
+    verify: VerifyConfig = field(default_factory=VerifyConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    edges: EdgeConfig = field(default_factory=EdgeConfig)
+    region: RegionConfig = field(default_factory=RegionConfig)
+    templates: TemplateConfig = field(default_factory=TemplateConfig)
+    locate: LocateConfig = field(default_factory=LocateConfig)
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=1)
+
+    def replace(self, **changes) -> EstimateConfig:
+        """A copy with fields changed, nested ones by `group__field` names:
+        `config.replace(size=128, edges__candidates=0)`."""
+        groups: dict[str, dict] = {}
+        top = {}
+        for name, value in changes.items():
+            group, _, key = name.partition("__")
+            if key:
+                groups.setdefault(group, {})[key] = value
+            else:
+                top[name] = value
+        for group, fields in groups.items():
+            top[group] = dataclasses.replace(getattr(self, group), **fields)
+        return dataclasses.replace(self, **top)

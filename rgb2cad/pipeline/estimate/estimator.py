@@ -1,0 +1,103 @@
+"""The estimation loop for one photo, and the Estimator that keeps a model, a repository and
+what it derives from them in memory between photos (docs/api.md)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rgb2cad.cache.repository import ObjectRepository, read_attrs, read_repository
+from rgb2cad.geometry.crop import Box
+from rgb2cad.geometry.viewpoint import angles_from_rotation
+from rgb2cad.model.checkpoint import LoadedModel, load_model, model_sha256
+from rgb2cad.pipeline.estimate.config import EstimateConfig
+from rgb2cad.pipeline.estimate.features import EstimateError, locate_object, photo_features
+from rgb2cad.pipeline.estimate.matching import match_object
+from rgb2cad.pipeline.estimate.outline import OutlineCache
+from rgb2cad.pipeline.estimate.result import PoseResult
+from rgb2cad.pipeline.estimate.solve import solve_object
+
+
+def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
+                   repos: dict[str, ObjectRepository], bbox: Box | None = None,
+                   config: EstimateConfig = EstimateConfig(),
+                   outlines: OutlineCache | None = None) -> PoseResult:
+    """Pose of the best-matching object of `repos` in one photo (H, W, 3) uint8 (or depth
+    map (H, W), see photo_features) with intrinsics K (3, 3). Without a bbox a colour
+    photo's object is located first (LocateConfig). `outlines` keeps what is derived from
+    the repositories' meshes between calls (an Estimator passes its own)."""
+    outlines = outlines or OutlineCache()
+    features = photo_features(model, image, K, bbox, config)
+    located = None
+    if bbox is None and config.locate.enabled and image.ndim == 3:
+        located = locate_object(features, image, K, config.locate)
+        if located is not None:
+            seconds = features.seconds
+            features = photo_features(model, image, K, located, config)
+            features.seconds += seconds
+    matched = [match_object(features, repo, config.matching) for repo in repos.values()]
+    matched.sort(key=lambda m: m.score, reverse=True)
+    # PnP for the best-matching few only: a catalogue of 100 costs 100 matchings, not 100 PnPs.
+    results = [solve_object(features, m, K, config, outlines)
+               for m in matched[:config.matching.pnp_candidates]]
+    results.sort(key=lambda r: (r.ok, r.score), reverse=True)
+    best = results[0]
+    az, el, inplane = angles_from_rotation(best.cam_from_obj[:3, :3],
+                                           repos[best.object_id].up_axis)
+    runner_up = None
+    if len(results) > 1:
+        runner_up = {"object_id": results[1].object_id, "inliers": results[1].inliers}
+    return PoseResult(
+        best.object_id, best.ok, best.cam_from_obj, az, el, inplane, best.inliers,
+        best.matches, best.fit,
+        {"network": features.seconds, "matching": sum(m.seconds for m in matched),
+         "pnp": sum(r.seconds_pnp for r in results)},
+        best.reason, runner_up, located, best.inlier_pixels)
+
+
+class Estimator:
+    """A trained model and a descriptor repository, loaded once, answering photo after photo.
+
+        estimator = Estimator.load("runs/mine", "repo.h5")
+        result = estimator.estimate(rgb, K, bbox=(x0, y0, x1, y1))
+        result.cam_from_obj, result.ok, result.to_json()
+    """
+
+    def __init__(self, model: LoadedModel, repos: dict[str, ObjectRepository],
+                 config: EstimateConfig = EstimateConfig()):
+        self.model, self.repos, self.config = model, repos, config
+        self.outlines = OutlineCache()
+
+    @classmethod
+    def load(cls, run_dir: Path, repo_path: Path, config: EstimateConfig = EstimateConfig(),
+             object_ids: list[str] | None = None, device: str = "cpu") -> Estimator:
+        """From a training run folder (or its model.pt) and the repository exported with it;
+        EstimateError where the repository was exported with another model. Raises
+        FileNotFoundError, KeyError (an unknown object id) or OSError as the readers do."""
+        model = load_model(run_dir, device)
+        repos = read_repository(repo_path, object_ids)
+        exported_with = read_attrs(repo_path)
+        if exported_with.get("model_sha256") != model_sha256(model):
+            raise EstimateError(
+                f"{repo_path}: exported with another model ({exported_with.get('model_path')});"
+                f" run `rgb2cad export --model {run_dir} --out {repo_path}` first")
+        return cls(model, repos, config)
+
+    def estimate(self, image: np.ndarray, K: np.ndarray, bbox: Box | None = None,
+                 object_id: str | None = None) -> PoseResult:
+        """The pose in one photo (H, W, 3) uint8 RGB with intrinsics K (3, 3), pixels; of
+        `object_id` only, or of the best-matching object of the repository. bbox (x0, y0,
+        x1, y1) is the object's box where a detector gives one; without it the object is
+        located first."""
+        if not self.repos:
+            raise EstimateError("the repository holds no objects; run `rgb2cad export`")
+        if object_id is None:
+            repos = self.repos
+        elif object_id in self.repos:
+            repos = {object_id: self.repos[object_id]}
+        else:
+            raise EstimateError(f"unknown object id {object_id!r}; the repository holds "
+                                f"{', '.join(sorted(self.repos)[:10])}")
+        return estimate_image(self.model, image, np.asarray(K, dtype=np.float64), repos, bbox,
+                              self.config, self.outlines)

@@ -1,0 +1,148 @@
+"""Branch D on a photo: the crop around the object's box (K updated), keypoints, descriptors
+and the maps that the fits and searches score poses on."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import cv2
+import numpy as np
+import torch
+
+from rgb2cad.geometry.crop import Box, crop_matrix, warp
+from rgb2cad.geometry.edges import EdgeField, photo_edge_field
+from rgb2cad.geometry.region import colour_bins
+from rgb2cad.images import InputError
+from rgb2cad.model.checkpoint import LoadedModel
+from rgb2cad.model.encoding import encode_depth, encode_rgb
+from rgb2cad.pipeline.estimate.config import EdgeConfig, EstimateConfig, LocateConfig
+from rgb2cad.pipeline.estimate.locate import grabcut_box, keypoint_map_box
+
+FIT_SUPERSAMPLE = 8  # silhouette samples across a cell of the keypoint map, each way
+
+
+class EstimateError(InputError):
+    """Input that cannot be estimated (an unreadable image, a box outside it, a repository of
+    another model)."""
+
+
+@dataclass
+class PhotoFeatures:
+    """Branch D keypoints of one photo, in the full image's pixel coordinates."""
+
+    pixels: np.ndarray  # (Q, 2) (u, v)
+    descriptors: np.ndarray  # (Q, D)
+    scores: np.ndarray  # (Q,)
+    global_descriptor: np.ndarray  # (C,)
+    cell_px: float  # one cell's side in full-image pixels
+    seconds: float
+    prob_map: np.ndarray | None = None  # (h, w) keypoint probability of every cell
+    K_crop: np.ndarray | None = None  # (3, 3) the network input's intrinsics
+    input_size: int = 0  # the network input's side, px
+    desc_map: np.ndarray | None = None  # (h, w, D) descriptors of every cell
+    # (object id, view) -> (h * w, N_v) similarities of every cell to the view's keypoints,
+    # filled by descriptor_fit as it needs them (a pose search asks for a few views often).
+    view_similarity: dict = field(default_factory=dict)
+    crop: np.ndarray | None = None  # (S, S, 3) uint8 the colour network input (none for depth)
+    box: tuple | None = None  # (x0, y0, x1, y1) the object's box in the crop, px; None: none
+    edge_canny: tuple[float, float] = EdgeConfig.canny  # Canny's, for edge_field
+
+    @cached_property
+    def edge_field(self) -> EdgeField | None:
+        """The colour crop's edges (geometry.edges), computed when the edge search first asks;
+        None for a depth map."""
+        return None if self.crop is None else photo_edge_field(self.crop, *self.edge_canny)
+
+    @property
+    def fit_side(self) -> int:
+        """The side, px, of the fits' silhouettes (scoring.fit_raster): FIT_SUPERSAMPLE
+        samples across each cell of the keypoint map."""
+        return self.prob_map.shape[0] * FIT_SUPERSAMPLE
+
+    @cached_property
+    def colour_bins(self) -> np.ndarray | None:
+        """The colour crop's colour bins (geometry.region) at the resolution of the fits'
+        silhouettes, for the region agreement; None for a depth map or without a map."""
+        if self.crop is None or self.prob_map is None:
+            return None
+        side = self.fit_side
+        return colour_bins(cv2.resize(self.crop, (side, side), interpolation=cv2.INTER_AREA))
+
+
+def check_box(bbox: Box | None, width: int, height: int) -> None:
+    """EstimateError unless the box (x0, y0, x1, y1) is ordered and overlaps the image."""
+    if bbox is None:
+        return
+    x0, y0, x1, y1 = bbox
+    if not (x1 > x0 and y1 > y0):
+        raise EstimateError(f"box {bbox}: needs x0 < x1 and y0 < y1")
+    if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
+        raise EstimateError(f"box {bbox} lies outside the {width}x{height} image")
+
+
+@torch.no_grad()
+def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
+                   bbox: Box | None, config: EstimateConfig) -> PhotoFeatures:
+    """Keypoints of a photo (H, W, 3) uint8 through the photo branch, or of a depth map
+    (H, W) float through the depth branch (the depth-to-depth upper bound), in the crop
+    around bbox (or of the whole image)."""
+    start = time.perf_counter()
+    h, w = image.shape[:2]
+    check_box(bbox, w, h)
+    crop_from_image = crop_matrix(w, h, bbox, config.size, config.margin)
+    is_depth = image.ndim == 2
+    crop = warp(image, crop_from_image, config.size, nearest=is_depth)
+    net = model.depth_net if is_depth else model.photo_net
+    device = next(net.parameters()).device
+    if is_depth:
+        K_crop = torch.as_tensor(crop_from_image @ K, dtype=torch.float32, device=device)
+        x = encode_depth(torch.as_tensor(crop, dtype=torch.float32, device=device)[None],
+                         K_crop[None])
+    else:
+        x = encode_rgb(torch.as_tensor(crop, device=device)[None])
+    out = net(x)
+    matching = config.matching
+    prob = out["prob"][0].flatten()
+    top = prob.topk(min(matching.keypoints, prob.numel())).indices
+    confident = top[prob[top] >= matching.min_score]
+    if len(confident) >= 2 * matching.min_inliers:  # else keep the top ones regardless
+        top = confident
+    k = len(top)
+    cells_w = out["prob"].shape[2]
+    stride = config.size // cells_w
+    rows, cols = (top // cells_w).cpu().numpy(), (top % cells_w).cpu().numpy()
+    uv_crop = np.stack([cols * stride + stride // 2, rows * stride + stride // 2, np.ones(k)])
+    uv = (np.linalg.inv(crop_from_image) @ uv_crop)[:2].T
+    desc = out["desc"][0].flatten(1)[:, top].T.cpu().numpy()
+    feats = out["features"][0].mean(dim=(1, 2))
+    global_desc = torch.nn.functional.normalize(feats, dim=0).cpu().numpy()
+    return PhotoFeatures(uv, desc, prob[top].cpu().numpy(), global_desc,
+                         stride / crop_from_image[0, 0], time.perf_counter() - start,
+                         out["prob"][0].cpu().numpy(), crop_from_image @ K, config.size,
+                         out["desc"][0].permute(1, 2, 0).cpu().numpy(),
+                         crop=None if is_depth else crop, box=_box_in_crop(bbox, crop_from_image),
+                         edge_canny=config.edges.canny)
+
+
+def _box_in_crop(bbox: Box | None, crop_from_image: np.ndarray) -> Box | None:
+    """The box (x0, y0, x1, y1) in the crop's pixels; None for None."""
+    if bbox is None:
+        return None
+    x0, y0, x1, y1 = bbox
+    corners = crop_from_image @ np.array([[x0, x1], [y0, y1], [1.0, 1.0]])
+    return (float(corners[0, 0]), float(corners[1, 0]), float(corners[0, 1]),
+            float(corners[1, 1]))
+
+
+def locate_object(features: PhotoFeatures, image: np.ndarray, K: np.ndarray,
+                  config: LocateConfig = LocateConfig()) -> Box | None:
+    """The object's box (x0, y0, x1, y1) in a colour photo (H, W, 3) with intrinsics K (3, 3)
+    from its features without a box: the keypoint map's largest blob, tightened by GrabCut;
+    None where the map shows no keypoint."""
+    crop_from_image = features.K_crop @ np.linalg.inv(K)
+    coarse = keypoint_map_box(features.prob_map, crop_from_image, features.input_size)
+    if coarse is None:
+        return None
+    return grabcut_box(image, coarse, config.grow, config.grabcut_iterations)

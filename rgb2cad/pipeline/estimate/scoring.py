@@ -1,0 +1,134 @@
+"""How well a pose fits a photo: the model's silhouette against the keypoint map, the
+descriptors at its projected keypoints, its edges against the photo's and its region
+against the photo's colours. Each score is a pose (4, 4) cam_from_obj in the crop's camera
+(PhotoFeatures.K_crop) to a number in [0, 1]."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rgb2cad.cache.repository import ObjectRepository
+from rgb2cad.geometry.edges import MeshEdges, chance_agreement, edge_agreement, edge_evidence
+from rgb2cad.geometry.region import region_agreement
+from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
+from rgb2cad.geometry.viewpoint import geodesic_distances
+from rgb2cad.pipeline.estimate.config import EstimateConfig
+from rgb2cad.pipeline.estimate.features import PhotoFeatures
+
+
+def fit_raster(features: PhotoFeatures, repo: ObjectRepository,
+               cam_from_obj: np.ndarray) -> np.ndarray:
+    """(S, S) bool the model's silhouette at a pose, FIT_SUPERSAMPLE samples across each
+    cell of the keypoint map (geometry.silhouette.silhouette_raster)."""
+    return silhouette_raster(repo.outline_vertices, repo.outline_faces, features.K_crop,
+                             cam_from_obj, features.input_size, features.fit_side)
+
+
+def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
+                   raster: np.ndarray | None = None) -> float:
+    """Soft IoU of the model's silhouette at a pose (or its fit_raster, where given) with the
+    photo's keypoint map (cells); 1 where there is no map or no outline mesh."""
+    if features.prob_map is None or len(repo.outline_faces) == 0:
+        return 1.0
+    if raster is None:
+        raster = fit_raster(features, repo, cam_from_obj)
+    return soft_iou(cell_coverage(raster, features.prob_map.shape[0]), features.prob_map)
+
+
+def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
+                   cam_from_obj: np.ndarray) -> float:
+    """How well the photo's descriptors agree with the model's at a pose: the keypoints of the
+    repository view nearest the pose (of those with keypoints), projected into the photo's
+    cells, against the descriptors there; the mean similarity (points off the grid count 0),
+    at least 0. 1 where there is no map."""
+    if features.desc_map is None or len(repo.view_cam_from_obj) == 0:
+        return 1.0
+    # The nearest view with keypoints: a thin part seen end-on may leave a view none, and
+    # a pose near it would score 0 however well it fits.
+    described = np.bincount(repo.view, minlength=len(repo.view_cam_from_obj)) > 0
+    if not described.any():
+        return 0.0
+    distance = geodesic_distances(cam_from_obj[:3, :3], repo.view_cam_from_obj[:, :3, :3])
+    nearest = int(np.argmin(np.where(described, distance, np.inf)))
+    sel = np.flatnonzero(repo.view == nearest)
+    h, w = features.desc_map.shape[:2]
+    key = (repo.object_id, nearest)
+    if key not in features.view_similarity:
+        features.view_similarity[key] = (features.desc_map.reshape(h * w, -1)
+                                         @ repo.descriptors[sel].T)
+    similarity = features.view_similarity[key]
+    points = repo.xyz[sel] @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
+    stride = features.input_size / w
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = points @ features.K_crop.T
+        cells = np.floor(uv[:, :2] / uv[:, 2:] / stride)
+    ok = (points[:, 2] > 0) & np.isfinite(cells).all(axis=1)
+    ok &= (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+    cols, rows = cells[ok].astype(int).T
+    sims = similarity[rows * w + cols, np.flatnonzero(ok)]
+    return max(0.0, float(sims.sum()) / len(sel))
+
+
+def pose_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
+             raster: np.ndarray | None = None) -> float:
+    """Verification's score of a pose: silhouette_fit x descriptor_fit, in [0, 1]."""
+    return (silhouette_fit(features, repo, cam_from_obj, raster)
+            * descriptor_fit(features, repo, cam_from_obj))
+
+
+def region_applies(features: PhotoFeatures, repo: ObjectRepository,
+                   config: EstimateConfig) -> bool:
+    """Whether the region agreement applies: a colour crop, a keypoint map and an outline."""
+    return (config.region.power > 0 and features.colour_bins is not None
+            and features.prob_map is not None and len(repo.outline_faces) > 0)
+
+
+def region_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
+               config: EstimateConfig, raster: np.ndarray | None = None) -> float:
+    """The region agreement (geometry.region) of the model's silhouette at a pose (or its
+    fit_raster, where given) with the colour crop, ** RegionConfig.power; 1 where it does
+    not apply."""
+    if not region_applies(features, repo, config):
+        return 1.0
+    if raster is None:
+        raster = fit_raster(features, repo, cam_from_obj)
+    return region_agreement(features.colour_bins, raster, config.region.band_px) \
+        ** config.region.power
+
+
+def hidden_edge_depth(repo: ObjectRepository) -> float:
+    """How far behind the surface seen an edge point counts as hidden, CAD units."""
+    return 0.03 * repo.size
+
+
+def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
+                config: EstimateConfig, tau_px: float):
+    """The edge search's score of a pose (4, 4) -> float in [0, 1]: the agreement of the
+    model's `edges` with the photo's (EdgeConfig.score) at tolerance tau_px, times
+    pose_fit ** EdgeConfig.fit_power, times region_fit on a colour photo."""
+    tolerance = hidden_edge_depth(repo)
+    if config.edges.score == "mean":
+        def agreement(pose):
+            return edge_agreement(features.edge_field, edges, features.K_crop, pose,
+                                  tolerance, tau_px)
+    else:
+        chance = chance_agreement(features.edge_field, tau_px)
+        # Any count that does not depend on the pose ranks alike; the box's perimeter in
+        # 2 px samples keeps the ratio per point near -2..2 for the logistic.
+        x0, y0, x1, y1 = features.box or np.array([1, 1, 3, 3]) * features.input_size / 4
+        norm = ((x1 - x0) + (y1 - y0)) or 1.0
+
+        def agreement(pose):
+            llr = edge_evidence(features.edge_field, edges, features.K_crop, pose,
+                                tolerance, tau_px, chance, norm, *config.edges.show)
+            return 0.5 * (1.0 + np.tanh(0.5 * llr))  # the logistic, without overflow
+    power = config.edges.fit_power
+    drawn = features.prob_map is not None and len(repo.outline_faces) > 0
+
+    def score(pose):
+        # One silhouette serves the fit's cells and the region's rim.
+        raster = fit_raster(features, repo, pose) if drawn else None
+        return (agreement(pose) * pose_fit(features, repo, pose, raster) ** power
+                * region_fit(features, repo, pose, config, raster))
+
+    return score

@@ -1,0 +1,114 @@
+"""The pose search (beyond the paper): candidates from placed repository views and edge
+templates, refined for the fit, then for the edges and the region (scoring)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rgb2cad.cache.repository import ObjectRepository
+from rgb2cad.geometry.edge_templates import match_templates, template_pose
+from rgb2cad.geometry.edges import MeshEdges, align_edges
+from rgb2cad.geometry.pose_search import local_search, place_on_mask
+from rgb2cad.geometry.viewpoint import geodesic_distances
+from rgb2cad.pipeline.estimate.config import EstimateConfig
+from rgb2cad.pipeline.estimate.features import PhotoFeatures
+from rgb2cad.pipeline.estimate.outline import OutlineCache
+from rgb2cad.pipeline.estimate.scoring import edge_scorer, hidden_edge_depth, region_fit
+
+
+@dataclass
+class Candidate:
+    """A pose hypothesis and how well it fits the photo."""
+
+    cam_from_obj: np.ndarray  # (4, 4)
+    fit: float
+    q: np.ndarray | None = None  # (M,) the PnP's query indices; None for searched poses
+    inliers: np.ndarray | None = None  # (I,) indices into q
+
+
+def distinct_candidates(candidates: list[Candidate], count: int,
+                        min_angle: float = np.radians(10.0),
+                        min_shift: float = 0.05) -> list[Candidate]:
+    """The first `count` of candidates (best first) that differ from every one kept before by
+    at least min_angle of rotation or min_shift x depth of translation."""
+    kept = []
+    for c in candidates:
+        if len(kept) == count:
+            break
+        pose = c.cam_from_obj
+        near = [k for k in kept
+                if geodesic_distances(pose[:3, :3], k.cam_from_obj[None, :3, :3])[0] < min_angle
+                and np.linalg.norm(pose[:3, 3] - k.cam_from_obj[:3, 3])
+                < min_shift * abs(pose[2, 3])]
+        if not near:
+            kept.append(c)
+    return kept
+
+
+def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
+                      centre: np.ndarray) -> list[np.ndarray]:
+    """The rotation of every repository view, placed with the object point `centre` (3,) on
+    the photo's keypoint map (pose_search.place_on_mask): pose candidates that need no
+    matches."""
+    poses = []
+    for view in repo.view_cam_from_obj:
+        pose = place_on_mask(repo.outline_vertices, repo.outline_faces, view[:3, :3], centre,
+                             features.K_crop, features.input_size, features.prob_map,
+                             10.0 * repo.size)
+        if pose is not None:
+            poses.append(pose)
+    return poses
+
+
+def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
+                        fit_repo: ObjectRepository, config: EstimateConfig,
+                        outlines: OutlineCache) -> list[Candidate]:
+    """The TemplateConfig.candidates best distinct edge templates on the photo as
+    candidates, best first, their fit the template's score (with RegionConfig.rank_templates,
+    times region_fit on fit_repo, the repository with its outline coarsened for fits); none
+    without a box or an edge field."""
+    settings = config.templates
+    if settings.candidates <= 0 or features.box is None or features.edge_field is None:
+        return []
+    templates = outlines.templates(repo, config.edges.faces, config.verify.fit_faces,
+                                   settings.views, settings.points)
+    # Neighbouring views match alike: take more, and keep the distinct ones.
+    found = match_templates(features.edge_field, templates, features.K_crop, features.box,
+                            settings.rolls, config.edges.tau_px[0], 4 * settings.candidates)
+    found = [Candidate(template_pose(templates, m, features.K_crop), m.score) for m in found]
+    if config.region.rank_templates:
+        for c in found:
+            c.fit *= region_fit(features, fit_repo, c.cam_from_obj, config)
+        found.sort(key=lambda c: c.fit, reverse=True)
+    return distinct_candidates(found, settings.candidates)
+
+
+def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
+                candidates: list[Candidate], centre: np.ndarray, config: EstimateConfig,
+                templated: list[Candidate] = ()) -> list[Candidate]:
+    """The edge stage of the pose search (EdgeConfig): candidates (best first) and the
+    `templated` candidates searched again for edge_scorer's score (the agreement with the
+    model's `edges`, the fit and the region agreement); returns the refined ones, their fit
+    the sharp stage's score."""
+    settings = config.edges
+    broad = edge_scorer(features, repo, edges, config, settings.tau_px[0])
+    sharp = edge_scorer(features, repo, edges, config, settings.tau_px[1])
+    if config.region.rank_starts:
+        candidates = sorted(candidates, reverse=True, key=lambda c: c.fit * region_fit(
+            features, repo, c.cam_from_obj, config))
+    pool = distinct_candidates(candidates, settings.candidates)
+    pool = distinct_candidates(pool + list(templated), len(pool) + len(templated))
+    starts = [c.cam_from_obj for c in pool]
+    if settings.icp > 0:
+        starts = [align_edges(features.edge_field, edges, features.K_crop, p,
+                              hidden_edge_depth(repo), settings.icp) for p in starts]
+    found = [local_search(broad, p, centre, settings.evaluations)[:2] for p in starts]
+    found.sort(key=lambda pose_score: pose_score[1], reverse=True)
+    refined = []
+    for pose, _ in found[:settings.keep]:
+        pose, score, _ = local_search(sharp, pose, centre, settings.refine_evaluations,
+                                      angle=np.radians(5.0), shift=0.01)
+        refined.append(Candidate(pose, score))
+    return refined

@@ -1,0 +1,66 @@
+"""The `evaluate` stage: an annotated data set in, the paper's tables and files out."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rgb2cad.cache.atomic import write_text_atomic
+from rgb2cad.cache.repository import read_repository
+from rgb2cad.model.checkpoint import load_model
+from rgb2cad.pipeline.datasets import DatasetError, load_dataset
+from rgb2cad.pipeline.estimate import EstimateConfig
+from rgb2cad.pipeline.evaluate.report import write_report
+from rgb2cad.pipeline.evaluate.run import METHODS, run_evaluation
+from rgb2cad.pipeline.evaluate.tables import markdown_table, tables, write_outputs
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    methods: tuple[str, ...] = METHODS  # side by side
+    group_by: str = "object"  # or "category"
+    modality: str = "rgb"  # "depth": the depth branch on the data set's depth images
+    estimate: EstimateConfig = field(default_factory=EstimateConfig)
+    device: str = "cpu"
+    seed: int = 0  # of the random baseline
+    report_title: str = "rgb2cad evaluation"
+
+
+@dataclass
+class EvaluateSummary:
+    tables: dict  # {method: {group: summary, ..., "overall": summary}} (evaluate.tables)
+    markdown: str  # the paper's table
+    instances: int  # evaluated per method
+    report: Path | None = None  # the HTML page, where one was asked for
+
+
+def evaluate(dataset_spec: str, run_dir: Path, repo_path: Path, out_dir: Path,
+             config: EvaluateConfig = EvaluateConfig(), report_dir: Path | None = None,
+             progress: bool = True, extra_images: dict[str, str] | None = None
+             ) -> EvaluateSummary:
+    """Every method on every instance of the data set (`bop:DIR`, `pix3d:DIR` or
+    `views:DIR`) with its ground-truth boxes; writes metrics.json, metrics.md, results.json,
+    bop_<method>.csv and config.json into out_dir, and with report_dir an HTML page with
+    every overlay (and `extra_images`, {caption: file in report_dir}). Raises DatasetError
+    for a data set with no instances."""
+    instances, _ = load_dataset(dataset_spec)
+    if not instances:
+        raise DatasetError(f"{dataset_spec}: no annotated instances found")
+    model = load_model(run_dir, config.device)
+    repos = read_repository(repo_path)
+    results = run_evaluation(instances, repos, model, config.methods, config.estimate,
+                             progress=progress, seed=config.seed, modality=config.modality)
+    summary = tables(results, config.group_by)
+    out_dir = Path(out_dir)
+    write_outputs(out_dir, results, summary)
+    write_text_atomic(out_dir / "config.json", json.dumps(
+        {"dataset": dataset_spec, "model": str(run_dir), "repository": str(repo_path),
+         "evaluate": {k: v for k, v in vars(config).items() if k != "estimate"},
+         "estimate": json.loads(config.estimate.to_json())}, indent=1) + "\n")
+    page = None
+    if report_dir is not None:
+        page = write_report(report_dir, summary, results, repos, title=config.report_title,
+                            extra_images=extra_images or {})
+    return EvaluateSummary(summary, markdown_table(summary),
+                           len(next(iter(results.values()), [])), page)

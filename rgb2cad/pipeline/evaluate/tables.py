@@ -1,0 +1,74 @@
+"""The paper's tables of a set of results, and the files evaluate writes (docs/formats.md)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from rgb2cad.cache.atomic import write_text_atomic
+from rgb2cad.geometry.metrics import summarize
+from rgb2cad.pipeline.evaluate.run import InstanceResult
+
+
+def tables(results: dict[str, list[InstanceResult]], group_by: str = "object") -> dict:
+    """{method: {group: summary, ..., "overall": summary}}; group by object id or category."""
+    out = {}
+    for method, rows in results.items():
+        groups: dict[str, list[dict]] = {}
+        for r in rows:
+            key = r.instance.key.get("category") if group_by == "category" else None
+            groups.setdefault(key or r.instance.object_id, []).append(r.errors)
+        out[method] = {g: summarize(e) for g, e in sorted(groups.items())}
+        out[method]["overall"] = summarize([r.errors for r in rows])
+    return out
+
+
+def markdown_table(summary: dict) -> str:
+    """The paper's table: Az., El., Pl. accuracy at pi/6, Acc_pi/6 and MedErr (radians)."""
+    lines = ["| method | object | n | Az. | El. | Pl. | Acc_pi/6 | MedErr |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for method, groups in summary.items():
+        for group, s in groups.items():
+            if not s.get("n"):
+                continue
+            lines.append(f"| {method} | {group} | {s['n']} | {s['az_acc']:.2f} | "
+                         f"{s['el_acc']:.2f} | {s['pl_acc']:.2f} | {s['acc_pi6']:.2f} | "
+                         f"{s['med_err']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def bop_csv(rows: list[InstanceResult]) -> str:
+    """BOP results: scene_id,im_id,obj_id,score,R,t,time (R row-major, t in model units)."""
+    lines = ["scene_id,im_id,obj_id,score,R,t,time"]
+    per_image: dict[tuple, float] = {}
+    for r in rows:
+        k = r.instance.key
+        if "scene_id" in k:
+            per_image[(k["scene_id"], k["im_id"])] = per_image.get((k["scene_id"], k["im_id"]),
+                                                                   0.0) + r.seconds
+    for r in rows:
+        k = r.instance.key
+        if "scene_id" not in k or not r.ok:
+            continue
+        R = " ".join(f"{v:.6f}" for v in r.cam_from_obj[:3, :3].ravel())
+        t = " ".join(f"{v:.4f}" for v in r.cam_from_obj[:3, 3])
+        lines.append(f"{k['scene_id']},{k['im_id']},{k['obj_id']},{max(r.inliers, 1)},{R},{t},"
+                     f"{per_image[(k['scene_id'], k['im_id'])]:.4f}")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(out_dir: Path, results: dict[str, list[InstanceResult]], summary: dict) -> None:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out_dir / "metrics.json", json.dumps(summary, indent=1) + "\n")
+    write_text_atomic(out_dir / "metrics.md", markdown_table(summary))
+    per_instance = [{"method": m, "image": str(r.instance.image),
+                     "object_id": r.instance.object_id, "ok": r.ok, "inliers": r.inliers,
+                     "errors": r.errors, "R": r.cam_from_obj[:3, :3].tolist(),
+                     "t": r.cam_from_obj[:3, 3].tolist(), "reason": r.reason,
+                     "seconds": r.seconds, **r.instance.key}
+                    for m, rows in results.items() for r in rows]
+    write_text_atomic(out_dir / "results.json", json.dumps(per_instance, indent=1) + "\n")
+    for method, rows in results.items():
+        if any("scene_id" in r.instance.key for r in rows):
+            write_text_atomic(out_dir / f"bop_{method}.csv", bop_csv(rows))
