@@ -44,8 +44,10 @@ def test_layers_import_downwards_only():
             if m.startswith("rgb2cad.geometry") or m == "rgb2cad.images"
             for d in deps if not d.startswith("rgb2cad.geometry")]
     assert leaf == []
-    assert _layer_violations(graph, "rgb2cad.cache", (
-        "rgb2cad.model", "rgb2cad.pipeline", "rgb2cad.cli", "rgb2cad.worker")) == []
+    # cache holds the formats only: arrays in, arrays out, nothing computed on them.
+    formats = [f"{m} -> {d}" for m, deps in graph.items() if m.startswith("rgb2cad.cache")
+               for d in deps if not d.startswith("rgb2cad.cache")]
+    assert formats == []
     assert _layer_violations(graph, "rgb2cad.model", (
         "rgb2cad.pipeline", "rgb2cad.cli", "rgb2cad.worker")) == []
     assert _layer_violations(graph, "rgb2cad.pipeline", ("rgb2cad.cli",)) == []

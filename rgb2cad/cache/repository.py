@@ -39,47 +39,6 @@ class ObjectRepository:
     size: float  # bounding-box diagonal, CAD units
     up_axis: str
 
-    def outline_centre(self) -> np.ndarray:
-        """(3,) the centre of the outline mesh's bounding box, object frame (0 without one)."""
-        if len(self.outline_vertices) == 0:
-            return np.zeros(3)
-        return (self.outline_vertices.min(axis=0) + self.outline_vertices.max(axis=0)) / 2
-
-    def coarse_outline(self, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
-        """The outline mesh coarsened to at most max_faces (geometry.silhouette.clustered_mesh)
-        for pose fits, computed once per object and kept: every photo asks for it again."""
-        from rgb2cad.geometry.silhouette import clustered_mesh
-
-        kept = self.__dict__.setdefault("_coarse_outlines", {})
-        if max_faces not in kept:
-            kept[max_faces] = clustered_mesh(self.outline_vertices, self.outline_faces,
-                                             max_faces)
-        return kept[max_faces]
-
-    def outline_edges(self, max_faces: int, occluder_faces: int):
-        """The edges (geometry.edges.mesh_edges) of the outline mesh coarsened to at most
-        max_faces, their visibility tested against one of occluder_faces; computed once per
-        object and kept."""
-        from rgb2cad.geometry.edges import mesh_edges
-
-        kept = self.__dict__.setdefault("_outline_edges", {})
-        if (max_faces, occluder_faces) not in kept:
-            kept[max_faces, occluder_faces] = mesh_edges(
-                *self.coarse_outline(max_faces), occluder=self.coarse_outline(occluder_faces))
-        return kept[max_faces, occluder_faces]
-
-    def edge_templates(self, max_faces: int, occluder_faces: int, views: int, points: int):
-        """Edge templates (geometry.edge_templates) of outline_edges(max_faces,
-        occluder_faces) about the outline's box centre; computed once per object and kept."""
-        from rgb2cad.geometry.edge_templates import edge_templates
-
-        kept = self.__dict__.setdefault("_edge_templates", {})
-        key = (max_faces, occluder_faces, views, points)
-        if key not in kept:
-            kept[key] = edge_templates(self.outline_edges(max_faces, occluder_faces),
-                                       self.outline_centre(), self.size, views, points)
-        return kept[key]
-
 
 def write_object(path: Path, repo: ObjectRepository, file_attrs: dict) -> None:
     """Add or replace one object's group. The group is written under a temporary name and
