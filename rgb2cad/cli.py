@@ -197,7 +197,8 @@ def evaluate(ctx, **o) -> None:
 
     config = EvaluateConfig(methods=tuple(o["methods"]) or METHODS, group_by=o["group_by"],
                             modality=o["modality"], estimate=_estimate_config(o),
-                            device=o["device"])
+                            device=o["device"], min_visib=o["min_visib"], every=o["every"],
+                            workers=o["workers"])
     try:
         summary = run_evaluate(o["dataset_spec"], o["run_dir"], o["repo_path"], o["out_dir"],
                                config, o["report_dir"], progress=not ctx.obj["quiet"])

@@ -213,6 +213,14 @@ EVALUATE_OPTIONS = _stack(
     click.option("--modality", type=click.Choice(["rgb", "depth"]), default="rgb",
                  show_default=True, help="depth: the depth branch on the data set's depth images "
                  "(the upper bound of the RGB transfer)."),
+    click.option("--min-visib", type=click.FloatRange(0.0, 1.0), default=0.0,
+                 show_default=True,
+                 help="Only instances at least this visible (BOP's visib_fract; 0.5 for the "
+                      "real-photo headline figure, 0.1 as BOP does)."),
+    click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
+                 help="Every n-th image of the data set only (a quicker, smaller sample)."),
+    click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+                 help="Processes sharing the images (each with cores / workers threads)."),
     click.option("--size", type=click.IntRange(min=32), default=256, show_default=True),
     HYPOTHESIS_OPTIONS,
     click.option("--device", default="cpu", show_default=True),

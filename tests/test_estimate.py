@@ -210,6 +210,34 @@ def test_bop_depth_and_masks_are_read(shared_dir):
     assert cv2 is not None
 
 
+def test_lmo_dev_visibility_symmetries_and_selection(shared_dir):
+    """The real development set as the issue describes it: 50 photos, 383 instances, of which
+    166 at least half visible in every second frame; eggbox and glue have a symmetry."""
+    from rgb2cad.pipeline.datasets import load_bop, select_instances
+
+    instances, _ = load_bop(shared_dir / "data" / "real" / "lmo-dev")
+    assert len(instances) == 383 and len({i.image for i in instances}) == 50
+    assert all(0.0 <= i.key["visib_fract"] <= 1.0 for i in instances)
+    assert len(select_instances(instances, 0.5, 2)) == 166
+    assert len(select_instances(instances, 0.1)) < 383
+    symmetric = {i.object_id for i in instances if i.symmetries is not None}
+    assert symmetric == {"obj_000010", "obj_000011"}
+
+
+def test_evaluation_in_two_processes_matches_one(train_cache, tiny_run, repo, tmp_path):
+    from rgb2cad.model.checkpoint import load_model
+    from rgb2cad.pipeline.evaluate import run_evaluation
+
+    views = load_views(write_views_dataset(train_cache, tmp_path / "views"))
+    repos, model = read_repository(repo), load_model(tiny_run)
+    one = run_evaluation(views, repos, model, ("template", "random"), progress=False)
+    two = run_evaluation(views, repos, model, ("template",), progress=False, workers=2)
+    assert len(two["template"]) == len(one["template"]) == len(views)
+    for a, b in zip(one["template"], two["template"], strict=True):
+        assert a.instance.image == b.instance.image
+        np.testing.assert_allclose(a.cam_from_obj, b.cam_from_obj)
+
+
 # A 256 px network input: 16 x 16 cells of 16 px.
 K_256 = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
 

@@ -55,3 +55,23 @@ def test_same_id_twice_is_refused(tmp_path):
     (tmp_path / "a.ply").write_text("")
     with pytest.raises(MeshError, match="share the object id"):
         find_cad_files(tmp_path)
+
+
+def test_decimation_keeps_a_dense_surface_closed():
+    """A dense scan-like mesh decimated for the repository's outline stays closed: every edge
+    shared by two faces (a subset of faces would leave borders that read as contours), and
+    it keeps its shape."""
+    import trimesh
+
+    from rgb2cad.pipeline.meshes import decimate
+
+    dense = trimesh.creation.icosphere(subdivisions=6, radius=50.0)  # 81920 faces
+    vertices, faces = decimate(np.asarray(dense.vertices), np.asarray(dense.faces), 5000)
+    assert 4000 <= len(faces) <= 5000
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert (counts == 2).all()
+    radius = np.linalg.norm(vertices, axis=1)
+    assert np.abs(radius - 50.0).max() < 1.0
+    same_v, same_f = decimate(vertices, faces, 5000)  # within the limit: unchanged
+    assert same_v is vertices and same_f is faces

@@ -54,3 +54,26 @@ def test_pnp_recovers_a_known_pose():
 def test_pnp_with_too_few_matches_is_not_ok():
     result = solve_pnp_ransac(np.zeros((3, 3)), np.zeros((3, 2)), np.eye(3), 1.0)
     assert not result.ok and "3 matches" in result.reason
+
+
+def test_symmetric_error_forgives_a_models_symmetry_only():
+    from rgb2cad.geometry.metrics import symmetry_rotations
+
+    half_turn_z = [-1, 0, 0, 5.0, 0, -1, 0, -2.0, 0, 0, 1, 0.0, 0, 0, 0, 1]  # BOP 4x4, mm
+    syms = symmetry_rotations([half_turn_z])
+    assert syms.shape == (2, 3, 3) and np.allclose(syms[0], np.eye(3))
+    gt = rotation_from_angles(0.3, 0.2, 0.1)
+    flipped = gt @ syms[1]
+    e = pose_errors(flipped, gt, symmetries=syms)
+    assert e["geodesic"] == pytest.approx(np.pi) and e["geodesic_sym"] == pytest.approx(0.0,
+                                                                                   abs=1e-9)
+    other = gt @ rotation_from_angles(0.0, 0.0, 0.4)  # not a symmetry: no smaller error
+    e = pose_errors(other, gt, symmetries=syms)
+    assert e["geodesic_sym"] == pytest.approx(e["geodesic"])
+    # A continuous symmetry about z, sampled every 10 degrees: within 5 degrees of any turn.
+    spun = symmetry_rotations(continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 0]}])
+    assert len(spun) == 36
+    turn = np.array([[np.cos(1.0), -np.sin(1.0), 0], [np.sin(1.0), np.cos(1.0), 0], [0, 0, 1]])
+    e = pose_errors(gt @ turn, gt, symmetries=spun)
+    assert e["geodesic"] == pytest.approx(1.0) and e["geodesic_sym"] <= np.radians(5.0)
+    assert summarize([e])["acc_pi6_sym"] == 1.0 and FAILED["geodesic_sym"] == np.pi

@@ -16,6 +16,7 @@ import numpy as np
 
 from rgb2cad.geometry.camera import project, transform_points
 from rgb2cad.geometry.crop import bbox_of_mask
+from rgb2cad.geometry.metrics import symmetry_rotations
 from rgb2cad.images import InputError, read_image
 
 log = logging.getLogger(__name__)
@@ -40,6 +41,9 @@ class Instance:
     mask: Path | None = None
     depth: Path | None = None  # uint16 PNG, depth = value x depth_scale (CAD units)
     depth_scale: float = 1.0
+    # (S, 3, 3) rotations under which the model looks the same (BOP's models_info.json;
+    # geometry.metrics.symmetry_rotations); None where the data set names none.
+    symmetries: np.ndarray | None = None
 
     def read(self, modality: str) -> np.ndarray:
         """The colour image (H, W, 3) uint8 or the depth map (H, W) float32 in CAD units."""
@@ -86,6 +90,7 @@ def load_bop(root: Path, split: str = "test") -> tuple[list[Instance], Path]:
         raise DatasetError(f"{root}: not a BOP data set (needs models/ and {split}/)")
     instances: list[Instance] = []
     vertex_cache: dict[int, np.ndarray] = {}
+    symmetries = _bop_symmetries(models / "models_info.json")
     for scene in sorted(p for p in split_dir.iterdir() if p.is_dir()):
         cameras = _read_json(scene / "scene_camera.json")
         gts = _read_json(scene / "scene_gt.json")
@@ -128,13 +133,39 @@ def load_bop(root: Path, split: str = "test") -> tuple[list[Instance], Path]:
                     log.warning("%s image %d object %d: not in view; skipped", scene, im_id,
                                 obj_id)
                     continue
-                instances.append(Instance(image, f"obj_{obj_id:06d}", K, pose, bbox,
-                                          {"scene_id": int(scene.name), "im_id": im_id,
-                                           "obj_id": obj_id},
+                key = {"scene_id": int(scene.name), "im_id": im_id, "obj_id": obj_id}
+                if "visib_fract" in info:
+                    key["visib_fract"] = float(info["visib_fract"])
+                instances.append(Instance(image, f"obj_{obj_id:06d}", K, pose, bbox, key,
                                           mask_path if mask_path.is_file() else None,
                                           depth if depth.is_file() else None,
-                                          float(cam.get("depth_scale", 1.0))))
+                                          float(cam.get("depth_scale", 1.0)),
+                                          symmetries.get(obj_id)))
     return instances, models
+
+
+def _bop_symmetries(path: Path) -> dict[int, np.ndarray]:
+    """obj_id -> its symmetry rotations (S, 3, 3) from models_info.json, for the objects
+    that have any; {} without the file."""
+    if not path.is_file():
+        return {}
+    found = {}
+    for obj_id, info in _read_json(path).items():
+        discrete, continuous = info.get("symmetries_discrete"), info.get("symmetries_continuous")
+        if discrete or continuous:
+            found[int(obj_id)] = symmetry_rotations(discrete, continuous)
+    return found
+
+
+def select_instances(instances: list[Instance], min_visib: float = 0.0,
+                     every: int = 1) -> list[Instance]:
+    """The instances at least min_visib visible (BOP's visib_fract; instances without one
+    are kept) in every `every`-th image (images in the order they first appear)."""
+    images: dict = {}
+    for inst in instances:
+        images.setdefault(inst.image, len(images))
+    return [i for i in instances if images[i.image] % every == 0
+            and i.key.get("visib_fract", 1.0) >= min_visib]
 
 
 def pix3d_K(focal_length_mm: float, width: int, height: int) -> np.ndarray:

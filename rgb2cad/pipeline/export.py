@@ -107,19 +107,20 @@ def describe_depth_views(model: LoadedModel, depths: np.ndarray, K: np.ndarray,
             np.concatenate(scores), np.stack(globals_))
 
 
-def _outline_mesh(cad_dir: Path, entry: CacheEntry, max_faces: int, seed: int = 0):
-    from rgb2cad.pipeline.meshes import MeshError, load_mesh
+def _outline_mesh(cad_dir: Path, entry: CacheEntry, max_faces: int):
+    """The object's mesh for fits, edges and overlays: at most max_faces, decimated by quadric
+    error, which keeps the surface closed (a subset of faces would leave holes whose borders
+    read as contours). Empty (with a warning) where the CAD file cannot be read."""
+    from rgb2cad.pipeline.meshes import MeshError, decimate, load_mesh
 
     try:
         mesh = load_mesh(cad_dir / entry.mesh_path)
     except (MeshError, OSError) as exc:
         log.warning("%s: no outline mesh for overlays (%s)", entry.object_id, exc)
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    faces = mesh.faces
-    if len(faces) > max_faces:
-        faces = faces[np.random.default_rng(seed).choice(len(faces), max_faces, replace=False)]
+    vertices, faces = decimate(np.asarray(mesh.vertices), np.asarray(mesh.faces), max_faces)
     used, inverse = np.unique(faces, return_inverse=True)
-    return mesh.vertices[used], inverse.reshape(-1, 3)
+    return vertices[used], inverse.reshape(-1, 3)
 
 
 @dataclass

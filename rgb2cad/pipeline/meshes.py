@@ -108,3 +108,17 @@ def validate_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> Mesh:
     if not keep.all():
         log.debug("%s: dropped %d degenerate faces", path, int((~keep).sum()))
     return Mesh(vertices, faces[keep], np.stack([used.min(axis=0), used.max(axis=0)]))
+
+
+def decimate(vertices: np.ndarray, faces: np.ndarray,
+             max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh (P, 3), (F, 3) decimated by quadric error to at most max_faces (unchanged where
+    it has no more). Unlike vertex clustering it keeps a closed surface closed and manifold:
+    edges shared by three faces, or by one, would read as contours."""
+    if len(faces) <= max_faces:
+        return vertices, faces
+    import trimesh
+
+    simple = trimesh.Trimesh(vertices, faces, process=False).simplify_quadric_decimation(
+        face_count=max_faces)
+    return np.asarray(simple.vertices), np.asarray(simple.faces)

@@ -63,10 +63,14 @@ class EdgeConfig:
     evaluations: int = 20
     keep: int = 3
     refine_evaluations: int = 80  # with the region in the score, 40 left it unconverged
-    tau_px: tuple[float, float] = (4.0, 2.0)  # tolerance of the broad and sharp stages
+    # Tolerance of the broad and sharp stages, px of the 256 px crop: a real photo's object
+    # of 40-100 px is upsampled 2-3 times, and its annotation, its scan and its edges agree
+    # to a pixel or two of the photo (4 / 2 px lost a tenth of LM-O's poses).
+    tau_px: tuple[float, float] = (8.0, 4.0)
     # Edges come from the outline mesh coarsened to at most this many faces (their
     # visibility from the fit_faces one): a 30k-face scan costs 25 ms a score, 5k about 4.
     faces: int = 5000
+    crease_deg: float = 45.0  # a mesh edge between faces this far apart counts as a crease
     icp: int = 8
     # The fit's keypoint map and descriptors are coarse on thin objects and mislead where
     # the network is weakly trained: they weigh less than the edges.

@@ -11,7 +11,7 @@ import numpy as np
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.edge_templates import EdgeTemplates, edge_templates
 from rgb2cad.geometry.edges import MeshEdges, mesh_edges
-from rgb2cad.geometry.silhouette import clustered_mesh
+from rgb2cad.pipeline.meshes import decimate
 
 
 def outline_centre(repo: ObjectRepository) -> np.ndarray:
@@ -33,9 +33,9 @@ class OutlineCache:
         return self._kept[key]
 
     def coarse(self, repo: ObjectRepository, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
-        """(vertices (P, 3), faces (F, 3)): the outline mesh coarsened to at most max_faces
-        (geometry.silhouette.clustered_mesh)."""
-        return self._get(("coarse", repo.object_id, max_faces), lambda: clustered_mesh(
+        """(vertices (P, 3), faces (F, 3)): the outline mesh decimated to at most max_faces
+        (decimate)."""
+        return self._get(("coarse", repo.object_id, max_faces), lambda: decimate(
             repo.outline_vertices, repo.outline_faces, max_faces))
 
     def fit_repository(self, repo: ObjectRepository, max_faces: int) -> ObjectRepository:
@@ -46,17 +46,21 @@ class OutlineCache:
         vertices, faces = self.coarse(repo, max_faces)
         return dataclasses.replace(repo, outline_vertices=vertices, outline_faces=faces)
 
-    def edges(self, repo: ObjectRepository, max_faces: int, occluder_faces: int) -> MeshEdges:
-        """The edges (geometry.edges.mesh_edges) of the outline coarsened to at most
-        max_faces, their visibility tested against one of occluder_faces."""
-        return self._get(("edges", repo.object_id, max_faces, occluder_faces), lambda: mesh_edges(
-            *self.coarse(repo, max_faces), occluder=self.coarse(repo, occluder_faces)))
+    def edges(self, repo: ObjectRepository, max_faces: int, occluder_faces: int,
+              crease_deg: float = 45.0) -> MeshEdges:
+        """The edges (geometry.edges.mesh_edges, creases from crease_deg) of the outline
+        coarsened to at most max_faces, their visibility tested against one of
+        occluder_faces."""
+        key = ("edges", repo.object_id, max_faces, occluder_faces, crease_deg)
+        return self._get(key, lambda: mesh_edges(
+            *self.coarse(repo, max_faces), crease_deg,
+            occluder=self.coarse(repo, occluder_faces)))
 
     def templates(self, repo: ObjectRepository, max_faces: int, occluder_faces: int,
-                  views: int, points: int) -> EdgeTemplates:
-        """Edge templates (geometry.edge_templates) of edges(max_faces, occluder_faces) about
-        the outline's box centre."""
-        key = ("templates", repo.object_id, max_faces, occluder_faces, views, points)
+                  views: int, points: int, crease_deg: float = 45.0) -> EdgeTemplates:
+        """Edge templates (geometry.edge_templates) of edges(max_faces, occluder_faces,
+        crease_deg) about the outline's box centre."""
+        key = ("templates", repo.object_id, max_faces, occluder_faces, views, points, crease_deg)
         return self._get(key, lambda: edge_templates(
-            self.edges(repo, max_faces, occluder_faces), outline_centre(repo), repo.size,
-            views, points))
+            self.edges(repo, max_faces, occluder_faces, crease_deg), outline_centre(repo),
+            repo.size, views, points))

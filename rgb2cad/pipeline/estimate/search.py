@@ -67,13 +67,13 @@ def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
                         outlines: OutlineCache) -> list[Candidate]:
     """The TemplateConfig.candidates best distinct edge templates on the photo as
     candidates, best first, their fit the template's score (with RegionConfig.rank_templates,
-    times region_fit on fit_repo, the repository with its outline coarsened for fits); none
+    times rank_fit on fit_repo, the repository with its outline coarsened for fits); none
     without a box or an edge field."""
     settings = config.templates
     if settings.candidates <= 0 or features.box is None or features.edge_field is None:
         return []
     templates = outlines.templates(repo, config.edges.faces, config.verify.fit_faces,
-                                   settings.views, settings.points)
+                                   settings.views, settings.points, config.edges.crease_deg)
     # Neighbouring views match alike: take more, and keep the distinct ones.
     found = match_templates(features.edge_field, templates, features.K_crop, features.box,
                             settings.rolls, config.edges.tau_px[0], 4 * settings.candidates)

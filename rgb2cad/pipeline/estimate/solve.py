@@ -92,7 +92,8 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
             candidates.append(Candidate(pose, fit))
     if searching and config.edges.candidates > 0 and features.edge_field is not None:
         candidates.sort(key=key, reverse=True)
-        edges = outlines.edges(full_outline, config.edges.faces, config.verify.fit_faces)
+        edges = outlines.edges(full_outline, config.edges.faces, config.verify.fit_faces,
+                               config.edges.crease_deg)
         templated = template_candidates(features, full_outline, repo, config, outlines)
         candidates = edge_search(features, repo, edges, candidates, centre, config, templated)
     if not candidates:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -71,38 +70,98 @@ def estimate_instance(method: str, estimator: Estimator, image: np.ndarray, inst
         pose[:3, 3] = translation_from_box(inst.K, inst.bbox, repo.size)
         ok, inliers, kps, reason = True, 0, None, ""
     seconds = time.perf_counter() - start
-    errors = pose_errors(pose[:3, :3], inst.cam_from_obj[:3, :3], repo.up_axis) if ok else FAILED
+    errors = (pose_errors(pose[:3, :3], inst.cam_from_obj[:3, :3], repo.up_axis,
+                          inst.symmetries) if ok else FAILED)
     return InstanceResult(inst, method, ok, pose, errors, seconds, inliers, kps, reason)
+
+
+def _by_image(instances: list[Instance], modality: str) -> list[list[Instance]]:
+    """Runs of consecutive instances that share an image (data sets list them so)."""
+    groups: list[list[Instance]] = []
+    for inst in instances:
+        source = inst.image if modality == "rgb" else inst.depth
+        if groups and source is not None and source == (
+                groups[-1][0].image if modality == "rgb" else groups[-1][0].depth):
+            groups[-1].append(inst)
+        else:
+            groups.append([inst])
+    return groups
+
+
+def _evaluate_group(group: list[Instance], estimator: Estimator, methods: tuple[str, ...],
+                    modality: str, rng: np.random.Generator) -> list[InstanceResult]:
+    """Every method on every instance of one image; none where the image is unreadable."""
+    try:
+        image = group[0].read(modality)
+    except InputError as exc:
+        log.error("%s", exc)
+        return []
+    return [estimate_instance(method, estimator, image, inst, rng)
+            for inst in group for method in methods]
+
+
+# A worker process's Estimator, made once by its initializer: a model and repositories are
+# too large to send with every image.
+_WORKER: dict = {}
+
+
+def _start_worker(model_path, device, repos, config, threads: int) -> None:
+    import torch
+
+    from rgb2cad.model.checkpoint import load_model
+
+    torch.set_num_threads(threads)
+    model = None if model_path is None else load_model(model_path, device)
+    _WORKER["estimator"] = Estimator(model, repos, config)
+
+
+def _worker_group(index: int, group, methods, modality, seed: int):
+    rng = np.random.default_rng([seed, index])  # the same draws however images are shared
+    return index, _evaluate_group(group, _WORKER["estimator"], methods, modality, rng)
 
 
 def run_evaluation(instances: list[Instance], repos: dict[str, ObjectRepository],
                    model: LoadedModel | None, methods: tuple[str, ...],
                    config: EstimateConfig = EstimateConfig(), progress: bool = True,
-                   seed: int = 0, modality: str = "rgb") -> dict[str, list[InstanceResult]]:
+                   seed: int = 0, modality: str = "rgb",
+                   workers: int = 1) -> dict[str, list[InstanceResult]]:
     """Results per method for every instance whose object is in `repos`; an unreadable image
     is reported and skipped. modality "depth" runs the depth branch on the data set's depth
-    images: the depth-to-depth upper bound of the RGB transfer."""
+    images: the depth-to-depth upper bound of the RGB transfer. workers > 1 shares the
+    images among that many processes (each with cores / workers threads)."""
     from tqdm import tqdm
 
     missing = sorted({i.object_id for i in instances} - set(repos))
     if missing:
         log.warning("objects not in the repository, their instances skipped: %s",
                     ", ".join(missing[:10]))
-    todo = [i for i in instances if i.object_id in repos]
-    estimator = Estimator(model, repos, config)
+    groups = _by_image([i for i in instances if i.object_id in repos], modality)
+    bar = tqdm(total=sum(map(len, groups)), unit="instance", disable=not progress,
+               dynamic_ncols=True)
+    found: list[list[InstanceResult]] = [[] for _ in groups]
+    if workers <= 1 or len(groups) < 2:
+        estimator, rng = Estimator(model, repos, config), np.random.default_rng(seed)
+        for k, group in enumerate(groups):
+            found[k] = _evaluate_group(group, estimator, methods, modality, rng)
+            bar.update(len(group))
+    else:
+        import multiprocessing
+        import os
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        device = "cpu" if model is None else str(next(model.net.parameters()).device)
+        init = (None if model is None else model.path, device, repos, config, threads)
+        with ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"),
+                                 initializer=_start_worker, initargs=init) as pool:
+            futures = [pool.submit(_worker_group, k, g, methods, modality, seed)
+                       for k, g in enumerate(groups)]
+            for future in as_completed(futures):
+                k, found[k] = future.result()
+                bar.update(len(groups[k]))
+    bar.close()
     results: dict[str, list[InstanceResult]] = {m: [] for m in methods}
-    rng = np.random.default_rng(seed)
-    images: dict[Path | None, np.ndarray] = {}
-    for inst in tqdm(todo, unit="instance", disable=not progress, dynamic_ncols=True):
-        source = inst.image if modality == "rgb" else inst.depth
-        try:
-            if source not in images or source is None:
-                images.clear()  # instances come grouped by image: keep one in memory
-                images[source] = inst.read(modality)
-            image = images[source]
-        except InputError as exc:
-            log.error("%s", exc)
-            continue
-        for method in methods:
-            results[method].append(estimate_instance(method, estimator, image, inst, rng))
+    for rows in found:
+        for r in rows:
+            results[r.method].append(r)
     return results

@@ -9,7 +9,7 @@ from pathlib import Path
 from rgb2cad.cache.atomic import write_text_atomic
 from rgb2cad.cache.repository import read_repository
 from rgb2cad.model.checkpoint import load_model
-from rgb2cad.pipeline.datasets import DatasetError, load_dataset
+from rgb2cad.pipeline.datasets import DatasetError, load_dataset, select_instances
 from rgb2cad.pipeline.estimate import EstimateConfig
 from rgb2cad.pipeline.evaluate.report import write_report
 from rgb2cad.pipeline.evaluate.run import METHODS, run_evaluation
@@ -24,6 +24,9 @@ class EvaluateConfig:
     estimate: EstimateConfig = field(default_factory=EstimateConfig)
     device: str = "cpu"
     seed: int = 0  # of the random baseline
+    min_visib: float = 0.0  # instances at least this visible (BOP's visib_fract)
+    every: int = 1  # every n-th image of the data set
+    workers: int = 1  # processes sharing the images
     report_title: str = "rgb2cad evaluation"
 
 
@@ -45,12 +48,15 @@ def evaluate(dataset_spec: str, run_dir: Path, repo_path: Path, out_dir: Path,
     every overlay (and `extra_images`, {caption: file in report_dir}). Raises DatasetError
     for a data set with no instances."""
     instances, _ = load_dataset(dataset_spec)
+    instances = select_instances(instances, config.min_visib, config.every)
     if not instances:
-        raise DatasetError(f"{dataset_spec}: no annotated instances found")
+        raise DatasetError(f"{dataset_spec}: no annotated instances found (or none left by "
+                           "--min-visib and --every)")
     model = load_model(run_dir, config.device)
     repos = read_repository(repo_path)
     results = run_evaluation(instances, repos, model, config.methods, config.estimate,
-                             progress=progress, seed=config.seed, modality=config.modality)
+                             progress=progress, seed=config.seed, modality=config.modality,
+                             workers=config.workers)
     summary = tables(results, config.group_by)
     out_dir = Path(out_dir)
     write_outputs(out_dir, results, summary)

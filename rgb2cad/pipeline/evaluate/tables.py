@@ -24,16 +24,19 @@ def tables(results: dict[str, list[InstanceResult]], group_by: str = "object") -
 
 
 def markdown_table(summary: dict) -> str:
-    """The paper's table: Az., El., Pl. accuracy at pi/6, Acc_pi/6 and MedErr (radians)."""
-    lines = ["| method | object | n | Az. | El. | Pl. | Acc_pi/6 | MedErr |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    """The paper's table: Az., El., Pl. accuracy at pi/6, Acc_pi/6 and MedErr (radians),
+    then the same two up to the objects' symmetries (equal where there are none)."""
+    lines = ["| method | object | n | Az. | El. | Pl. | Acc_pi/6 | MedErr | Acc_pi/6 sym "
+             "| MedErr sym |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for method, groups in summary.items():
         for group, s in groups.items():
             if not s.get("n"):
                 continue
             lines.append(f"| {method} | {group} | {s['n']} | {s['az_acc']:.2f} | "
                          f"{s['el_acc']:.2f} | {s['pl_acc']:.2f} | {s['acc_pi6']:.2f} | "
-                         f"{s['med_err']:.3f} |")
+                         f"{s['med_err']:.3f} | {s['acc_pi6_sym']:.2f} | "
+                         f"{s['med_err_sym']:.3f} |")
     return "\n".join(lines) + "\n"
 
 
