@@ -96,14 +96,14 @@ def test_overlapping_triangles_leave_no_holes():
     np.testing.assert_allclose(twice, once)
 
 
-def test_a_clustered_mesh_keeps_the_silhouette_with_fewer_faces():
+def test_a_decimated_mesh_keeps_the_silhouette_with_fewer_faces():
     import trimesh
 
-    from rgb2cad.geometry.silhouette import clustered_mesh
+    from rgb2cad.pipeline.meshes import decimate
 
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
     v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
-    small_v, small_f = clustered_mesh(v, f, 2000)
+    small_v, small_f = decimate(v, f, 2000)
     assert len(small_f) <= 2000 < len(f)
     K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
     pose = np.eye(4)
@@ -111,5 +111,5 @@ def test_a_clustered_mesh_keeps_the_silhouette_with_fewer_faces():
     full = silhouette_cells(v, f, K, pose, 256, 16)
     coarse = silhouette_cells(small_v, small_f, K, pose, 256, 16)
     assert soft_iou(full, coarse) > 0.9
-    kept_v, kept_f = clustered_mesh(v, f, len(f))  # within the limit: unchanged
+    kept_v, kept_f = decimate(v, f, len(f))  # within the limit: unchanged
     assert kept_v is v and kept_f is f

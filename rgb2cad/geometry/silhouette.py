@@ -83,34 +83,6 @@ def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     return cell_coverage(raster, cells)
 
 
-def clustered_mesh(vertices: np.ndarray, faces: np.ndarray, max_faces: int,
-                   grid: int = 32) -> tuple[np.ndarray, np.ndarray]:
-    """A coarser mesh (vertex clustering) for silhouettes on a coarse grid: vertices snap to
-    a grid of `grid` cells along the bounding box's longest side (the mean of each cell's
-    vertices), faces that collapse are dropped; the grid halves until at most max_faces
-    remain. Meshes within max_faces come back unchanged.
-
-    Args: vertices (P, 3), faces (F, 3). Returns (vertices (P', 3), faces (F', 3)).
-    """
-    while len(faces) > max_faces and grid >= 2:
-        low = vertices.min(axis=0)
-        step = float((vertices.max(axis=0) - low).max()) / grid or 1.0
-        cell = np.clip(np.floor((vertices - low) / step).astype(np.int64), 0, grid)
-        keys = (cell[:, 0] * (grid + 1) + cell[:, 1]) * (grid + 1) + cell[:, 2]
-        _, cluster, counts = np.unique(keys, return_inverse=True, return_counts=True)
-        merged = np.zeros((len(counts), 3))
-        np.add.at(merged, cluster, vertices)
-        merged /= counts[:, None]
-        new_faces = cluster[faces]
-        keep = ((new_faces[:, 0] != new_faces[:, 1]) & (new_faces[:, 1] != new_faces[:, 2])
-                & (new_faces[:, 0] != new_faces[:, 2]))
-        new_faces = new_faces[keep]
-        if len(new_faces) <= max_faces:
-            return merged, new_faces
-        grid //= 2
-    return vertices, faces
-
-
 def soft_iou(a: np.ndarray, b: np.ndarray) -> float:
     """sum(min(a, b)) / sum(max(a, b)) of two maps in [0, 1] of one shape; 0 for two empty maps."""
     union = float(np.maximum(a, b).sum())
