@@ -78,13 +78,14 @@ def estimate_instance(method: str, estimator: Estimator, image: np.ndarray, inst
 def _by_image(instances: list[Instance], modality: str) -> list[list[Instance]]:
     """Runs of consecutive instances that share an image (data sets list them so)."""
     groups: list[list[Instance]] = []
+    previous = None
     for inst in instances:
         source = inst.image if modality == "rgb" else inst.depth
-        if groups and source is not None and source == (
-                groups[-1][0].image if modality == "rgb" else groups[-1][0].depth):
+        if groups and source is not None and source == previous:
             groups[-1].append(inst)
         else:
             groups.append([inst])
+        previous = source
     return groups
 
 
