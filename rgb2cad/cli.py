@@ -53,7 +53,7 @@ def _estimate_config(o: dict):
         size=o["size"], matching__view_hypotheses=o["view_hypotheses"],
         verify__enabled=o["verify"], search__candidates=o["search_candidates"],
         edges__candidates=o["edge_candidates"], templates__candidates=o["template_candidates"],
-        locate__enabled=o.get("locate", True))
+        verify__min_score=o["min_score"], locate__enabled=o.get("locate", True))
 
 
 @main.command()
@@ -172,7 +172,11 @@ def estimate(ctx, **o) -> None:
     """
     from rgb2cad.pipeline.estimate import CameraOptions, run_estimate
 
-    box = _floats(o["bbox"], 4, "--bbox") if o["bbox"] else None
+    try:
+        box = _floats(o["bbox"], 4, "--bbox") if o["bbox"] else None
+    except click.BadParameter:
+        raise click.ClickException(f"--bbox {o['bbox']!r}: expected four numbers x0,y0,x1,y1 "
+                                   "in pixels") from None
     camera = CameraOptions(o["K_text"], o["camera"], o["focal_mm"], o["sensor_mm"])
     try:
         summary = run_estimate(

@@ -52,6 +52,13 @@ HYPOTHESIS_OPTIONS = _stack(
              "scored on the photo's edges; this many best distinct ones join the edge "
              "search's candidates (they cover rotations that no match reaches); 0 switches "
              "them off."),
+    click.option(
+        "--min-score", type=click.FloatRange(min=0.0, max=1.0), default=0.05,
+        show_default=True,
+        help="With --verify: a best pose whose fit is below this counts as not found (ok "
+             "false, reason \"object not found\"): the object is absent, or not in the "
+             "repository. Calibrated on renders with and without the object "
+             "(benchmarks/not_found.py); 0 reports every pose as found."),
 )
 
 

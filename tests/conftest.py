@@ -6,10 +6,12 @@ from pathlib import Path
 
 import pytest
 
+from rgb2cad.model.network import NetworkConfig
 from rgb2cad.pipeline.render import RenderOptions, render_cache
 from rgb2cad.pipeline.render.builtin_objects import write_builtin_objects
 from rgb2cad.pipeline.render.config import RenderConfig
 
+TINY = NetworkConfig(backbone="tiny", descriptor_dim=64, kpn_channels=32)
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
 # 4 azimuths x 3 elevations (-45, 0, 45) x 2 distances = 24 views of 64 x 64 px.
@@ -47,3 +49,25 @@ def train_cache(tmp_path_factory) -> Path:
                            rgbd=rgbd)
     assert summary.ok, summary.failed
     return root / "cache"
+
+
+@pytest.fixture(scope="session")
+def tiny_run(train_cache, tmp_path_factory):
+    """A tiny network trained for 12 steps on train_cache."""
+    from rgb2cad.model.train import TrainConfig, train
+
+    run = tmp_path_factory.mktemp("tiny_run") / "run"
+    train(train_cache, run, TrainConfig(steps=12, batch=2, size=64, workers=0, network=TINY),
+          progress=False)
+    return run
+
+
+@pytest.fixture(scope="session")
+def repo(train_cache, tiny_run, tmp_path_factory):
+    """tiny_run's repository of train_cache's two objects."""
+    from rgb2cad.pipeline.export import export_repository
+
+    path = tmp_path_factory.mktemp("repo") / "repo.h5"
+    summary = export_repository(train_cache, tiny_run, path, progress=False)
+    assert sorted(summary.exported) == ["chair", "mug"] and not summary.failed
+    return path

@@ -9,31 +9,13 @@ import numpy as np
 import pytest
 import trimesh
 from click.testing import CliRunner
+from conftest import TINY
 
 from rgb2cad.cache.repository import list_objects, read_repository
 from rgb2cad.cli import main as cli
-from rgb2cad.model.network import NetworkConfig
 from rgb2cad.model.train import TrainConfig, train
 from rgb2cad.pipeline.datasets import load_views, write_views_dataset
 from rgb2cad.pipeline.export import ExportError, export_repository
-
-TINY = NetworkConfig(backbone="tiny", descriptor_dim=64, kpn_channels=32)
-
-
-@pytest.fixture(scope="session")
-def tiny_run(train_cache, tmp_path_factory):
-    run = tmp_path_factory.mktemp("tiny_run") / "run"
-    train(train_cache, run, TrainConfig(steps=12, batch=2, size=64, workers=0, network=TINY),
-          progress=False)
-    return run
-
-
-@pytest.fixture(scope="session")
-def repo(train_cache, tiny_run, tmp_path_factory):
-    path = tmp_path_factory.mktemp("repo") / "repo.h5"
-    summary = export_repository(train_cache, tiny_run, path, progress=False)
-    assert sorted(summary.exported) == ["chair", "mug"] and not summary.failed
-    return path
 
 
 def test_repository_layout_and_points_on_the_mesh(repo, train_cache):
@@ -149,8 +131,10 @@ def test_bad_inputs_are_one_line_and_the_batch_goes_on(train_cache, tiny_run, re
     result = runner.invoke(cli, [*base, str(good), "--no-locate"])
     assert result.exit_code == 0 and "located_bbox" not in json.loads(result.stdout)
 
+    # A box outside the photo is refused before any work (the photo's header tells its size).
     result = runner.invoke(cli, [*base, str(good), "--bbox", "500,500,600,600"])
-    assert result.exit_code == 1 and "outside" in json.loads(result.stdout)["reason"]
+    assert result.exit_code == 1 and result.stdout == ""
+    assert "lies outside the 64x64 image" in result.stderr
 
     result = runner.invoke(cli, [*base, str(good), "--object", "sofa"])
     assert result.exit_code == 1 and "unknown object id 'sofa'" in result.output

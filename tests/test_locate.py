@@ -39,3 +39,14 @@ def test_grabcut_tightens_a_coarse_box_to_the_object():
     assert grabcut_box(image, (95.0, 70.0, 200.0, 175.0)) == (x0, y0, x1, y1)
     # A box too small to cut is returned as it is.
     assert grabcut_box(image, (5.0, 5.0, 6.0, 6.0)) == (5.0, 5.0, 6.0, 6.0)
+
+
+def test_grabcut_on_a_large_photo_works_on_a_reduced_copy_and_maps_back():
+    # The scene above at 8x (2560 x 1920): GrabCut sees it at 1024 px, and the box it finds
+    # comes back in the large photo's pixels, within a reduced pixel (2.5 px) and the blur.
+    rng = np.random.default_rng(0)
+    small = cv2.GaussianBlur(rng.integers(60, 200, (240, 320, 3), dtype=np.uint8), (0, 0), 2.0)
+    image = cv2.resize(small, (2560, 1920), interpolation=cv2.INTER_NEAREST)
+    cv2.circle(image, (1200, 960), 320, (230, 40, 30), -1)  # x 880-1520, y 640-1280
+    x0, y0, x1, y1 = grabcut_box(image, (760.0, 560.0, 1600.0, 1400.0))
+    assert max(abs(x0 - 880), abs(y0 - 640), abs(x1 - 1520), abs(y1 - 1280)) <= 12

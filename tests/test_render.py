@@ -240,34 +240,43 @@ def test_bad_options_are_usage_errors(tmp_path):
     assert result.exit_code == 1 and "CAD folder not found" in result.output
 
 
-def test_a_second_render_into_a_cache_in_use_stops_with_a_clear_error(tmp_path):
-    """Another process holds the cache (a render in progress): render refuses before it
-    touches anything (it would delete that render's temporary files), and names the holder;
-    once the holder is gone (killed, so the OS dropped its lock), rendering goes ahead."""
+def test_a_second_render_into_a_cache_in_use_waits_for_the_first(tmp_path):
+    """Another process holds the cache (a render in progress): render waits, saying who
+    holds it, and touches nothing meanwhile (it would delete that render's temporary files);
+    once the holder is gone (killed, so the OS dropped its lock), rendering goes ahead. Asked
+    not to wait, it stops at once naming the holder."""
+    from rgb2cad.cache.lock import CacheLockedError
+
     cache = tmp_path / "cache"
     holder = subprocess.Popen(
         [sys.executable, "-c", "import sys, time\n"
          "from rgb2cad.cache.lock import exclusive_lock\n"
          f"with exclusive_lock({str(cache)!r}, 'rgb2cad render'):\n"
-         "    print('locked', flush=True); time.sleep(60)\n"],
+         "    print('locked', flush=True); time.sleep(120)\n"],
         stdout=subprocess.PIPE, text=True)
+    cad = write_builtin_objects(tmp_path / "cad", ["mug"])
+    render = None
     try:
         assert holder.stdout.readline().strip() == "locked"
         (cache / "shards").mkdir(parents=True, exist_ok=True)
         (cache / "shards" / "x.h5.tmp-1").write_text("a render's file in progress")
-        cad = write_builtin_objects(tmp_path / "cad", ["mug"])
-        result = CliRunner().invoke(cli, ["render", "--cad-dir", str(cad), "--out", str(cache)])
-        assert result.exit_code == 1
-        assert "rgb2cad render (pid" in result.output and "is writing to this folder" \
-            in result.output
-        assert (cache / "shards" / "x.h5.tmp-1").exists()
+        with pytest.raises(CacheLockedError, match=r"rgb2cad render \(pid \d+\) is writing"):
+            render_cache(cad, cache, TINY_CONFIG, RenderOptions(progress=False, wait=False))
+        render = subprocess.Popen(
+            [sys.executable, "-m", "rgb2cad.cli", "render", "--cad-dir", str(cad), "--out",
+             str(cache), "--az-step", "90", "--el-step", "45", "--size", "64"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        waiting = render.stderr.readline()
+        assert "rgb2cad render (pid" in waiting and "waiting for it to finish" in waiting
+        time.sleep(1.0)
+        assert render.poll() is None and (cache / "shards" / "x.h5.tmp-1").exists()
+        assert not list((cache / "shards").glob("*.h5"))
     finally:
         holder.kill()
         holder.wait()
-    from rgb2cad.cache.lock import exclusive_lock
-
-    with exclusive_lock(cache, "test"):  # free again
-        pass
+    out, err = render.communicate(timeout=300)
+    assert render.returncode == 0, err
+    assert "rendered 1" in out and len(list((cache / "shards").glob("*.h5"))) == 1
 
 
 def test_rgbd_views_are_aligned_with_the_object_depth(tmp_path):

@@ -1,11 +1,14 @@
-"""One writer per cache folder: a second render into a cache that another is writing would
-delete the first one's temporary files (they look like the leftovers of a killed run)."""
+"""One writer at a time: a second render into a cache that another is writing would delete
+the first one's temporary files (they look like the leftovers of a killed run), and two
+merges into one repository would each drop the other's objects. The second waits (or, asked
+not to, fails naming the first); the operating system frees a killed holder's lock."""
 
 from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 LOCK_NAME = ".lock"
@@ -36,19 +39,32 @@ def _try_lock(handle) -> bool:
 
 
 @contextlib.contextmanager
-def exclusive_lock(folder: Path, what: str) -> Iterator[None]:
-    """Hold FOLDER/.lock while the block runs; CacheLockedError naming the holder (`what` and
-    its pid, as the holder wrote them) if another process holds it."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / LOCK_NAME, "a+") as handle:
+def file_lock(path: Path, what: str, wait: bool = False,
+              on_wait: Callable[[str], None] | None = None) -> Iterator[None]:
+    """Hold an exclusive lock on the file `path` while the block runs. Where another
+    process holds it: with `wait`, wait for it (telling `on_wait` who holds it), else
+    CacheLockedError naming the holder (`what` and its pid, as the holder wrote them)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as handle:
         if not _try_lock(handle):
             handle.seek(0)
             holder = handle.read().strip() or "another process"
-            raise CacheLockedError(f"{folder}: {holder} is writing to this folder; wait for it "
-                                   "to finish, or give another output folder")
+            if not wait:
+                raise CacheLockedError(f"{path.parent}: {holder} is writing to this folder; "
+                                       "wait for it to finish, or give another output folder")
+            if on_wait is not None:
+                on_wait(holder)
+            while not _try_lock(handle):
+                time.sleep(0.2)
         handle.seek(0)
         handle.truncate()
         handle.write(f"{what} (pid {os.getpid()})\n")
         handle.flush()
         yield
+
+
+def exclusive_lock(folder: Path, what: str, wait: bool = False,
+                   on_wait: Callable[[str], None] | None = None) -> Iterator[None]:
+    """file_lock on FOLDER/.lock: one writer per folder."""
+    return file_lock(Path(folder) / LOCK_NAME, what, wait, on_wait)

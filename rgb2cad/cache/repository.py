@@ -9,15 +9,27 @@
     /<object_id>/view_global  (V, G) float32  global descriptors of the views (template baseline)
     /<object_id>/outline_vertices (P, 3) float32, outline_faces (F, 3) int32: mesh for overlays
 Object ids with '/' become nested groups. File attributes name the model run.
+
+Export writes each finished object to a part file of its own (REPO.h5.parts/) and then
+merges the parts into a new repository file that replaces the old one: the repository is
+never written in place, so a kill at any moment leaves it as it was.
 """
 
 from __future__ import annotations
 
+import io
+import logging
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import quote
 
 import h5py
 import numpy as np
+
+from rgb2cad.cache.atomic import remove_dead_temporaries, write_bytes_atomic
+from rgb2cad.cache.lock import file_lock
+
+log = logging.getLogger(__name__)
 
 REPOSITORY_FORMAT = "rgb2cad-repository/1"
 PER_OBJECT = ("descriptors", "xyz", "view", "score", "view_cam_from_obj", "view_K",
@@ -40,38 +52,100 @@ class ObjectRepository:
     up_axis: str
 
 
-def write_object(path: Path, repo: ObjectRepository, file_attrs: dict) -> None:
-    """Add or replace one object's group. The group is written under a temporary name and
-    renamed, so an interrupted export never leaves a group that looks complete."""
-    with h5py.File(path, "a") as f:
-        for key, value in file_attrs.items():
-            f.attrs[key] = value
-        f.attrs["format"] = REPOSITORY_FORMAT
-        tmp_name = f"__partial__/{repo.object_id}"
-        if tmp_name in f:
-            del f[tmp_name]
-        g = f.require_group(tmp_name)
-        g.create_dataset("descriptors", data=repo.descriptors.astype(np.float16))
-        g.create_dataset("xyz", data=repo.xyz.astype(np.float32))
-        g.create_dataset("view", data=repo.view.astype(np.int16))
-        g.create_dataset("score", data=repo.score.astype(np.float32))
-        g.create_dataset("view_cam_from_obj", data=repo.view_cam_from_obj.astype(np.float64))
-        g.create_dataset("view_K", data=repo.view_K.astype(np.float64))
-        g.create_dataset("view_global", data=repo.view_global.astype(np.float32))
-        g.create_dataset("outline_vertices", data=repo.outline_vertices.astype(np.float32))
-        g.create_dataset("outline_faces", data=repo.outline_faces.astype(np.int32))
-        g.attrs["object_id"] = repo.object_id
-        g.attrs["size"] = repo.size
-        g.attrs["up_axis"] = repo.up_axis
-        g.attrs["complete"] = True
-        if repo.object_id in f:
-            del f[repo.object_id]
-        parent = repo.object_id.rsplit("/", 1)[0] if "/" in repo.object_id else None
-        if parent:
-            f.require_group(parent)
-        f.move(tmp_name, repo.object_id)
-        if "__partial__" in f and len(f["__partial__"]) == 0:
-            del f["__partial__"]
+def parts_dir(path: Path) -> Path:
+    """The folder beside a repository where export puts each finished object
+    (REPO.h5.parts/) until merge_parts folds them into the repository."""
+    path = Path(path)
+    return path.with_name(path.name + ".parts")
+
+
+def _part_path(path: Path, object_id: str) -> Path:
+    return parts_dir(path) / f"{quote(object_id, safe='')}.h5"
+
+
+def write_object(path: Path, repo: ObjectRepository, file_attrs: dict) -> Path:
+    """Write one object as a part of the repository at `path` (parts_dir), under a temporary
+    name renamed when complete: a killed export leaves finished parts and no half-written
+    one, and never touches the repository itself. Returns the part's path; OSError naming
+    it where it cannot be written (a full disk)."""
+    part = _part_path(path, repo.object_id)
+    part.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w") as f:
+        _write_attrs(f, file_attrs)
+        _write_group(f.require_group(repo.object_id), repo)
+    write_bytes_atomic(part, buffer.getvalue(), "free disk space and run `rgb2cad export` "
+                       "again")
+    return part
+
+
+def _write_attrs(f: h5py.File, file_attrs: dict) -> None:
+    for key, value in file_attrs.items():
+        f.attrs[key] = value
+    f.attrs["format"] = REPOSITORY_FORMAT
+
+
+def _write_group(g: h5py.Group, repo: ObjectRepository) -> None:
+    g.create_dataset("descriptors", data=repo.descriptors.astype(np.float16))
+    g.create_dataset("xyz", data=repo.xyz.astype(np.float32))
+    g.create_dataset("view", data=repo.view.astype(np.int16))
+    g.create_dataset("score", data=repo.score.astype(np.float32))
+    g.create_dataset("view_cam_from_obj", data=repo.view_cam_from_obj.astype(np.float64))
+    g.create_dataset("view_K", data=repo.view_K.astype(np.float64))
+    g.create_dataset("view_global", data=repo.view_global.astype(np.float32))
+    g.create_dataset("outline_vertices", data=repo.outline_vertices.astype(np.float32))
+    g.create_dataset("outline_faces", data=repo.outline_faces.astype(np.int32))
+    g.attrs["object_id"] = repo.object_id
+    g.attrs["size"] = repo.size
+    g.attrs["up_axis"] = repo.up_axis
+    g.attrs["complete"] = True
+
+
+def merge_parts(path: Path, on_wait=None) -> list[str]:
+    """Fold the finished parts (write_object) into the repository at `path`: a new file
+    with the repository's objects and the parts' (a part replaces an object of the same id),
+    renamed onto `path`, then the parts removed. One merge at a time (REPO.h5.lock; a
+    second waits, telling `on_wait` who holds it); a reader sees the old file or the new.
+    Parts of another model than the newest part's are left out with a warning. Returns the
+    object ids merged; OSError naming the file where it cannot be written."""
+    path = Path(path)
+    with file_lock(path.with_name(path.name + ".lock"), "rgb2cad export", True, on_wait):
+        parts = sorted(parts_dir(path).glob("*.h5"), key=lambda p: p.stat().st_mtime)
+        if not parts:
+            return []
+        remove_dead_temporaries(path.parent, f"{path.name}.tmp-*")  # of killed merges
+        remove_dead_temporaries(parts_dir(path), "*.tmp-*")  # of killed exports
+        merged: list[str] = []
+        buffer = io.BytesIO()  # the whole file is written at once: see write_object
+        with h5py.File(buffer, "w") as out:
+            with h5py.File(parts[-1], "r") as newest:
+                attrs = dict(newest.attrs)
+            _write_attrs(out, attrs)
+            if path.is_file():
+                with h5py.File(path, "r") as old:
+                    for oid, g in _object_groups(old).items():
+                        _copy_group(g, out, oid)
+            for part in parts:
+                with h5py.File(part, "r") as f:
+                    if f.attrs.get("model_sha256") != attrs.get("model_sha256"):
+                        log.warning("%s: exported with another model; left out", part)
+                        continue
+                    for oid, g in _object_groups(f).items():
+                        _copy_group(g, out, oid)
+                        merged.append(oid)
+        write_bytes_atomic(path, buffer.getvalue(), f"the finished objects wait in "
+                           f"{parts_dir(path)}: free disk space and run `rgb2cad export` again")
+        for part in parts:
+            part.unlink(missing_ok=True)
+        return merged
+
+
+def _copy_group(g: h5py.Group, out: h5py.File, object_id: str) -> None:
+    if object_id in out:
+        del out[object_id]
+    if "/" in object_id:
+        out.require_group(object_id.rsplit("/", 1)[0])
+    out.copy(g, object_id)
 
 
 def _object_groups(f: h5py.File) -> dict[str, h5py.Group]:
@@ -86,16 +160,41 @@ def _object_groups(f: h5py.File) -> dict[str, h5py.Group]:
     return found
 
 
-def list_objects(path: Path) -> list[str]:
-    """Object ids with a complete group, sorted."""
-    if not Path(path).is_file():
-        return []
-    with h5py.File(path, "r") as f:
-        return sorted(_object_groups(f))
+def list_objects(path: Path, parts: bool = True) -> list[str]:
+    """Object ids with a complete group in the repository and, with `parts`, in its
+    unmerged parts, sorted."""
+    found = set()
+    files = ([Path(path)] if Path(path).is_file() else [])
+    if parts:
+        files += sorted(parts_dir(path).glob("*.h5"))
+    for name in files:
+        with h5py.File(name, "r") as f:
+            found.update(_object_groups(f))
+    return sorted(found)
+
+
+def _open_repository(path: Path) -> h5py.File:
+    """The repository at `path` open for reading; OSError (damaged) or ValueError (another
+    tool's file, another format version) naming the file and the fix."""
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        reason = str(exc).split(" (", 1)[0]
+        raise OSError(f"{path}: cannot open repository ({reason}); export it again") from None
+    found = f.attrs.get("format")
+    if found != REPOSITORY_FORMAT:
+        f.close()
+        if isinstance(found, str) and found.startswith(REPOSITORY_FORMAT.split("/")[0] + "/"):
+            raise ValueError(f"{path}: a repository of format {found}, and this rgb2cad reads "
+                             f"{REPOSITORY_FORMAT}; export it again (`rgb2cad export --force`)")
+        raise ValueError(f"{path}: not an rgb2cad descriptor repository; build one with "
+                         "`rgb2cad export`")
+    return f
 
 
 def read_attrs(path: Path) -> dict:
-    with h5py.File(path, "r") as f:
+    """The repository's file attributes (the model it was exported with, the settings)."""
+    with _open_repository(path) as f:
         return {k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()}
 
 
@@ -104,14 +203,7 @@ def read_repository(path: Path, object_ids: list[str] | None = None) -> dict[str
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no repository; build one with `rgb2cad export`")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise OSError(f"{path}: cannot open repository ({exc}); export it again") from None
-    with f:
-        if f.attrs.get("format") != REPOSITORY_FORMAT:
-            raise ValueError(f"{path}: not an rgb2cad descriptor repository; "
-                             "build one with `rgb2cad export`")
+    with _open_repository(path) as f:
         groups = _object_groups(f)
         wanted = object_ids if object_ids is not None else sorted(groups)
         unknown = [o for o in wanted if o not in groups]

@@ -11,15 +11,15 @@ Both hold `K` and `cam_from_obj` and the attributes in `REQUIRED_ATTRS`.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from rgb2cad.cache.atomic import temporary_name
+from rgb2cad.cache.atomic import write_bytes_atomic
 
 FORMAT_VERSION = 1
 
@@ -87,8 +87,10 @@ class ShardWriter:
         self._finished = False
 
     def __enter__(self) -> ShardWriter:
-        self._tmp = temporary_name(self.path)
-        self._file = h5py.File(self._tmp, "w")
+        # Built in memory and written in one go at the end: a full disk is then one clean
+        # WriteError, not HDF5 failing half-way through its own writes.
+        self._buffer = io.BytesIO()
+        self._file = h5py.File(self._buffer, "w")
         self._views = {}
         for name, (trailing, dtype) in self.kind.per_view.items():
             shape = (*self._hw, *trailing)
@@ -135,9 +137,9 @@ class ShardWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         self._file.close()
         if exc_type is None and self._finished:
-            os.replace(self._tmp, self.path)
+            write_bytes_atomic(self.path, self._buffer.getvalue(),
+                               "free disk space and run `rgb2cad render` again")
             return
-        self._tmp.unlink(missing_ok=True)
         if exc_type is None:
             raise RuntimeError(f"{self.path}: shard writer closed before finish()")
 
@@ -186,9 +188,18 @@ class Shard:
         try:
             self._file = h5py.File(self.path, "r")
         except OSError as exc:
-            raise OSError(f"{self.path}: cannot open shard ({exc}); "
+            raise OSError(f"{self.path}: cannot open shard ({str(exc).split(' (', 1)[0]}); "
                           "run `rgb2cad render` again to rebuild it") from None
-        self.kind = KINDS[str(self._file.attrs.get("kind", "depth"))]
+        kind, version = self._file.attrs.get("kind"), self._file.attrs.get("format_version")
+        if kind not in KINDS or version is None:
+            self._file.close()
+            raise ValueError(f"{self.path}: not an rgb2cad shard (another tool's HDF5 file?); "
+                             "remove it and run `rgb2cad render` again")
+        if int(version) != FORMAT_VERSION:
+            self._file.close()
+            raise ValueError(f"{self.path}: a shard of format version {int(version)}, and this "
+                             f"rgb2cad reads {FORMAT_VERSION}; run `rgb2cad render` again")
+        self.kind = KINDS[str(kind)]
 
     def __enter__(self) -> Shard:
         return self

@@ -17,6 +17,7 @@ from rgb2cad.model.network import NetworkConfig, QuadrupletNet
 
 MODEL_NAME = "model.pt"
 CHECKPOINT_NAME = "checkpoint.pt"
+MODEL_FORMAT = "rgb2cad-model/1"
 
 
 def save_atomic(obj: dict, path: Path) -> None:
@@ -28,7 +29,7 @@ def save_model(run_dir: Path, net: QuadrupletNet, rgb_branch: str, train_config_
     """Write RUN/model.pt. `rgb_branch` names the network applied to photos: 'rgb_net'
     (branch D) or 'depth_net' (baseline A)."""
     path = Path(run_dir) / MODEL_NAME
-    save_atomic({"format": "rgb2cad-model/1",
+    save_atomic({"format": MODEL_FORMAT,
                  "network_config": json.dumps(dataclasses.asdict(net.config)),
                  "train_config": train_config_json, "rgb_branch": rgb_branch,
                  "state_dict": net.state_dict()}, path)
@@ -60,12 +61,20 @@ def load_model(run: Path, device: str = "cpu") -> LoadedModel:
         raise FileNotFoundError(f"{path}: no trained model; run `rgb2cad train --out {run}`")
     try:
         blob = torch.load(path, map_location=device, weights_only=True)
-        config = NetworkConfig(**json.loads(blob["network_config"]))
+        found = blob.get("format")
     except Exception as exc:
         raise ValueError(f"{path}: not an rgb2cad model ({type(exc).__name__}); "
                          "train one with `rgb2cad train`") from None
-    net = QuadrupletNet(config, pretrained=False)
-    net.load_state_dict(blob["state_dict"])
+    if found != MODEL_FORMAT:
+        raise ValueError(f"{path}: a model of format {found}, and this rgb2cad reads "
+                         f"{MODEL_FORMAT}; train it again with `rgb2cad train`")
+    try:
+        config = NetworkConfig(**json.loads(blob["network_config"]))
+        net = QuadrupletNet(config, pretrained=False)
+        net.load_state_dict(blob["state_dict"])
+    except Exception as exc:
+        raise ValueError(f"{path}: its weights do not fit its network ({type(exc).__name__}); "
+                         "train it again with `rgb2cad train`") from None
     net.to(device).eval()
     return LoadedModel(net, blob["rgb_branch"], json.loads(blob["train_config"]), path)
 

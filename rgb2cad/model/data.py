@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from rgb2cad.cache.render_index import PAIRS_FOLDER, read_pairs_index, read_render_index
-from rgb2cad.cache.shards import Shard
+from rgb2cad.cache.shards import DEPTH, RGBD, Shard, ShardKind, check_shard
 from rgb2cad.geometry.crop import scale_crop_matrix, warp
 from rgb2cad.geometry.viewpoint import geodesic_distances
 from rgb2cad.model.augment import inplane_zoom, jitter_colour, random_scale_crop, sensor_noise
@@ -81,6 +81,15 @@ class RGBDSource:
     real_depth = False  # True: A and B get sensor noise to look like C
 
 
+def check_shards(paths: list[Path], kind: ShardKind) -> None:
+    """DataError naming the first damaged, foreign or missing shard and the fix: found here,
+    before training starts, not in a data-loader process mid-run."""
+    for path in paths:
+        problem = check_shard(path, kind)
+        if problem is not None:
+            raise DataError(f"{path}: {problem}; run `rgb2cad render` again to rebuild it")
+
+
 class ShardRGBD(RGBDSource):
     """Pairs stored in rgbd or pairs shards (one K per shard, or one per view); each view
     carries its cam_from_obj."""
@@ -116,8 +125,9 @@ class SyntheticRGBD(ShardRGBD):
     """The render cache's colour views (`rgb2cad render --rgbd-views N`)."""
 
     def __init__(self, cache_dir: Path):
-        super().__init__([e.rgbd_path for e in read_render_index(cache_dir)
-                          if e.rgbd_path is not None])
+        paths = [e.rgbd_path for e in read_render_index(cache_dir) if e.rgbd_path is not None]
+        check_shards(paths, RGBD)
+        super().__init__(paths)
         if not self.items:
             raise DataError(f"{cache_dir}: the cache has no RGB-D pairs; render them with "
                             "`rgb2cad render --rgbd-views 50` or train with --rgbd folder:DIR")
@@ -194,6 +204,7 @@ class QuadrupletDataset(torch.utils.data.Dataset):
         if not self.entries:
             raise DataError(f"{cache_dir}: the render cache has no objects; "
                             "run `rgb2cad render` first")
+        check_shards([e.shard_path for e in self.entries], DEPTH)
         self.size, self.length, self.seed = size, length, seed
         self.rgbd, self.pairs, self.augment = rgbd, pairs, augment
         self.cross_view = cross_view and isinstance(rgbd, SyntheticRGBD)

@@ -208,7 +208,18 @@ def _resume(net, optimizer, checkpoint_path: Path, config: TrainConfig, device,
             run_dir: Path, resume: bool) -> int:
     """Load the checkpoint into net and optimizer where resuming; the step to start at."""
     if resume and checkpoint_path.exists():
-        state = torch.load(checkpoint_path, map_location=device, weights_only=True)
+        try:
+            state = torch.load(checkpoint_path, map_location=device, weights_only=True)
+            saved = json.loads(state["config"])
+        except Exception as exc:
+            raise TrainError(f"{checkpoint_path}: unreadable checkpoint ({type(exc).__name__});"
+                             " delete it to start the run over") from None
+        network = dataclasses.asdict(config.network)
+        if saved.get("network") != network:
+            raise TrainError(f"{checkpoint_path}: a checkpoint of another network "
+                             f"({_network_text(saved.get('network'))}, not "
+                             f"{_network_text(network)}); resume with its options or give "
+                             "another --out")
         if state["config"] != config.to_json():
             log.warning("resuming with a config that differs from the checkpoint's")
         net.load_state_dict(state["model"])
@@ -218,6 +229,12 @@ def _resume(net, optimizer, checkpoint_path: Path, config: TrainConfig, device,
     if resume:
         log.warning("%s: nothing to resume; starting a new run", run_dir)
     return 0
+
+
+def _network_text(network: dict | None) -> str:
+    network = network or {}
+    return (f"--backbone {network.get('backbone')}, "
+            f"--descriptor-dim {network.get('descriptor_dim')}")
 
 
 def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = False,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +17,14 @@ import numpy as np
 import torch
 
 from rgb2cad.cache.render_index import CacheEntry, read_render_index
-from rgb2cad.cache.repository import ObjectRepository, list_objects, read_attrs, write_object
+from rgb2cad.cache.repository import (
+    ObjectRepository,
+    list_objects,
+    merge_parts,
+    parts_dir,
+    read_attrs,
+    write_object,
+)
 from rgb2cad.cache.shards import Shard
 from rgb2cad.geometry.camera import backproject_pixels
 from rgb2cad.model.checkpoint import LoadedModel, load_model, model_sha256
@@ -145,13 +153,21 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
     model = load_model(run_dir, device)
     sha = model_sha256(model)
     out_path = Path(out_path)
-    if out_path.exists() and not force:
-        attrs = read_attrs(out_path)
+    if force:
+        out_path.unlink(missing_ok=True)
+        shutil.rmtree(parts_dir(out_path), ignore_errors=True)
+    elif out_path.exists():
+        try:
+            attrs = read_attrs(out_path)
+        except (OSError, ValueError) as exc:
+            raise ExportError(f"{exc}; or give another --out") from None
         if attrs.get("model_sha256") not in (None, sha):
             raise ExportError(f"{out_path}: was exported with another model "
                               f"({attrs.get('model_path')}); use another --out or --force")
-    elif out_path.exists() and force:
-        out_path.unlink()
+    for part in parts_dir(out_path).glob("*.h5"):  # a killed export's, of another model
+        if read_attrs(part).get("model_sha256") != sha:
+            log.warning("%s: a part exported with another model; removed", part)
+            part.unlink()
     entries = {e.object_id: e for e in read_render_index(cache_dir)}
     cad_dir = Path(json.loads((Path(cache_dir) / "index.json").read_text())["cad_dir"])
     summary = ExportSummary()
@@ -184,7 +200,16 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
                                                     K, global_, verts, faces, size, up_axis),
                          file_attrs)
             summary.exported.append(oid)
+        except (OSError, ValueError) as exc:  # a full disk, a damaged or foreign shard: the
+            # message names the file
+            summary.failed[oid] = str(exc)
+            log.error("%s: %s", oid, summary.failed[oid])
         except Exception as exc:  # one object's failure never loses the rest of the batch
             summary.failed[oid] = f"{entry.shard_path}: {type(exc).__name__}: {exc}"
             log.error("%s: %s", oid, summary.failed[oid])
+    try:
+        merge_parts(out_path, lambda holder: log.warning(
+            "%s: %s is merging into this repository; waiting for it", out_path, holder))
+    except OSError as exc:
+        raise ExportError(str(exc)) from None
     return summary

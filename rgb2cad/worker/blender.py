@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from rgb2cad.geometry.camera import opencv_from_blender_camera
+from rgb2cad.processes import die_with_parent
 from rgb2cad.worker.protocol import PROGRESS_PREFIX, WORKER_MODULE
 
 
@@ -99,22 +100,6 @@ def _setup_scene(bpy, job: dict):
     scene.collection.objects.link(camera)
     scene.camera = camera
     return scene, camera
-
-
-def _die_with_parent() -> None:
-    """Ask Linux to kill this worker when the render stage dies (kill -9 included), so that no
-    orphaned Blender keeps writing into the cache."""
-    parent = os.getppid()
-    try:
-        import ctypes
-        import signal
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
-    except (OSError, AttributeError):  # not Linux: an orphan finishes its object and exits
-        return
-    if os.getppid() != parent:  # the parent died before the request took effect
-        os._exit(1)
 
 
 def _load_job(bpy, job_dir: Path):
@@ -229,7 +214,7 @@ def _silence_stdout():
 
 
 def main(job_dir: Path) -> int:
-    _die_with_parent()
+    die_with_parent()
     import bpy
 
     progress = _silence_stdout()

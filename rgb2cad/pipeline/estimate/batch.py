@@ -7,13 +7,22 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rgb2cad.cache.repository import list_objects, read_attrs
 from rgb2cad.geometry.crop import Box
-from rgb2cad.images import InputError, read_image
+from rgb2cad.images import InputError, image_size, read_image
 from rgb2cad.pipeline.estimate.camera import CameraError, CameraOptions
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.estimator import Estimator
+from rgb2cad.pipeline.estimate.features import check_box
 from rgb2cad.pipeline.estimate.overlay import draw_estimate, write_png
-from rgb2cad.pipeline.estimate.result import PoseResult, write_results
+from rgb2cad.pipeline.estimate.result import (
+    PoseResult,
+    append_journal,
+    check_results_path,
+    journal_path,
+    read_finished,
+    write_records,
+)
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -23,6 +32,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 class EstimateSummary:
     results: list[PoseResult] = field(default_factory=list)  # one per image, in order
     failures: int = 0  # images that could not be estimated at all
+    skipped: int = 0  # images that an earlier run with the same --out had finished
 
     @property
     def ok(self) -> bool:
@@ -49,30 +59,86 @@ def run_estimate(images: list[Path], run_dir: Path, repo_path: Path,
     """Estimate the pose in every image (files or folders of them) with the model of run_dir
     and the repository at repo_path; `on_result` hears each result as it comes. An image that
     cannot be read or has unusable intrinsics is reported and the batch goes on. With
-    out_path, every result is written there (.json or .h5); with viz_dir, an overlay each."""
+    out_path, every result is written there (.json or .h5), and noted as it comes in a
+    journal beside it: a batch stopped or killed and run again skips the images it had
+    finished (those that could not be read are tried again). With viz_dir, an overlay each."""
+    paths = find_images(images)
+    _check_options(paths, repo_path, camera, bbox, object_id)
+    finished: dict[str, dict] = {}
+    if out_path is not None:
+        check_results_path(out_path)
+        finished = {k: r for k, r in read_finished(out_path).items() if r.get("object_id")}
+        if finished:
+            log.info("%s: %d of the %d images are done already; skipping them", out_path,
+                     sum(str(p) in finished for p in paths), len(paths))
     estimator = Estimator.load(run_dir, repo_path, config,
                                [object_id] if object_id else None, device)
     summary = EstimateSummary()
-    for path in find_images(images):
-        try:
-            rgb = read_image(path)
-            h, w = rgb.shape[:2]
-            K = camera.for_image(w, h, warn=not summary.results)
-            result = estimator.estimate(rgb, K, bbox)
-        except (InputError, CameraError) as exc:
-            summary.failures += 1
-            result = PoseResult.failure(str(path), str(exc))
-            log.error("%s", exc)
-        else:
-            result.image = str(path)
-            if viz_dir is not None:
-                repo = estimator.repos[result.object_id]
-                write_png(Path(viz_dir) / f"{path.stem}.png",
-                          draw_estimate(rgb, repo.outline_vertices, repo.outline_faces, K,
-                                        result.cam_from_obj, result.inlier_pixels))
+    records = []
+    for path in paths:
+        if str(path) in finished:
+            records.append(finished[str(path)])
+            summary.skipped += 1
+            continue
+        result = _estimate_one(estimator, path, camera, bbox, viz_dir,
+                               warn=not summary.results)
+        summary.failures += result.object_id is None
         summary.results.append(result)
+        records.append(result.to_json())
+        if out_path is not None:
+            append_journal(out_path, records[-1])
         if on_result is not None:
             on_result(result)
     if out_path is not None:
-        write_results(out_path, summary.results)
+        write_records(out_path, records)
+        journal_path(out_path).unlink(missing_ok=True)
     return summary
+
+
+def _check_options(paths: list[Path], repo_path: Path, camera: CameraOptions,
+                   bbox: Box | None, object_id: str | None) -> None:
+    """Options that no photo can make right, refused before any work: CameraError for the
+    intrinsics, EstimateError for a box that is malformed or outside a photo (from the
+    photos' headers), OSError or ValueError for a damaged or foreign repository, KeyError for
+    an object the repository lacks."""
+    camera.check()
+    check_box(bbox)
+    if bbox is not None:
+        for path in paths:
+            try:
+                width, height = image_size(path)
+            except InputError:
+                continue  # reported with the batch, which goes on
+            check_box(bbox, width, height, str(path))
+    if not Path(repo_path).is_file():
+        return  # Estimator.load says which command builds it
+    read_attrs(repo_path)  # a damaged or foreign file: OSError or ValueError naming it
+    if object_id is not None:
+        held = list_objects(repo_path, parts=False)
+        if object_id not in held:
+            raise KeyError(f"{repo_path}: unknown object id {object_id!r}; the repository "
+                           f"holds {', '.join(held[:10])}{' ...' if len(held) > 10 else ''}")
+
+
+def _estimate_one(estimator: Estimator, path: Path, camera: CameraOptions, bbox: Box | None,
+                  viz_dir: Path | None, warn: bool) -> PoseResult:
+    """One image's result: its pose, or a failure naming the file and the reason."""
+    try:
+        rgb = read_image(path)
+        h, w = rgb.shape[:2]
+        K = camera.for_image(w, h, warn=warn)
+        result = estimator.estimate(rgb, K, bbox)
+    except (InputError, CameraError) as exc:
+        log.error("%s", exc)
+        return PoseResult.failure(str(path), str(exc))
+    except Exception as exc:  # one photo's failure never loses the rest of the batch
+        reason = f"{path}: unexpected {type(exc).__name__}: {exc}"
+        log.error("%s", reason)
+        return PoseResult.failure(str(path), reason)
+    result.image = str(path)
+    if viz_dir is not None:
+        repo = estimator.repos[result.object_id]
+        write_png(Path(viz_dir) / f"{path.stem}.png",
+                  draw_estimate(rgb, repo.outline_vertices, repo.outline_faces, K,
+                                result.cam_from_obj, result.inlier_pixels))
+    return result

@@ -27,6 +27,8 @@ def parse_K(text: str) -> np.ndarray:
         fx, fy, cx, cy = (float(v) for v in text.split(","))
     except ValueError:
         raise CameraError(f"--K {text!r}: expected fx,fy,cx,cy in pixels") from None
+    if not np.isfinite([fx, fy, cx, cy]).all():
+        raise CameraError(f"--K {text!r}: expected finite numbers")
     if fx <= 0 or fy <= 0:
         raise CameraError(f"--K {text!r}: focal lengths must be positive")
     return K_from_values(fx, fy, cx, cy)
@@ -44,7 +46,14 @@ def read_camera_file(path: Path) -> np.ndarray:
     if K is None:
         raise CameraError(f'{path}: no intrinsics; write {{"cam_K": [fx, 0, cx, 0, fy, cy, '
                           '0, 0, 1]}')
-    K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    try:
+        K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    except (TypeError, ValueError):
+        raise CameraError(f"{path}: cam_K must be 9 numbers (row-major 3x3) or K a 3x3 "
+                          "list of numbers") from None
+    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
+        raise CameraError(f"{path}: the intrinsics need finite numbers and positive focal "
+                          "lengths (K[0][0], K[1][1])")
     return K
 
 
@@ -70,6 +79,8 @@ def camera_for_image(width: int, height: int, K: str | None = None, camera: Path
     if focal_mm is not None or sensor_mm is not None:
         if focal_mm is None or sensor_mm is None:
             raise CameraError("--focal-mm and --sensor-mm go together (sensor width in mm)")
+        if not (focal_mm > 0 and sensor_mm > 0):
+            raise CameraError("--focal-mm and --sensor-mm must be positive")
         return K_from_lens(focal_mm, sensor_mm, width, height)
     if warn:
         log.warning("no intrinsics given (--K, --camera or --focal-mm/--sensor-mm): assuming a "
@@ -87,6 +98,11 @@ class CameraOptions:
     camera: Path | None = None
     focal_mm: float | None = None
     sensor_mm: float | None = None
+
+    def check(self) -> None:
+        """CameraError where the options cannot give intrinsics (malformed --K, a camera file
+        without them, a focal length without a sensor width), before any photo is read."""
+        camera_for_image(64, 64, self.K, self.camera, self.focal_mm, self.sensor_mm, False)
 
     def for_image(self, width: int, height: int, warn: bool = True) -> np.ndarray:
         """K (3, 3) for one width x height image; CameraError where the options are off."""

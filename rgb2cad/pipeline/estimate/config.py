@@ -7,6 +7,10 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 
+# VerifyConfig.min_score's default: the median fit of renders without any object
+# (benchmarks/not_found.py); real photos' right poses fit 0.09 and more (docs/method.md).
+MIN_SCORE = 0.05
+
 
 @dataclass(frozen=True)
 class MatchConfig:
@@ -35,9 +39,13 @@ class VerifyConfig:
     silhouette against the keypoint map, times the descriptors' agreement."""
 
     enabled: bool = True  # False: the most inliers win
-    # Fits use the outline mesh coarsened (vertex clustering) to at most this many faces: a
-    # silhouette on the 16 x 16 grid needs no more, and a search fits a pose some 500 times.
+    # Fits use the outline mesh decimated (pipeline.meshes.decimate) to at most this many
+    # faces: a silhouette on the 16 x 16 grid needs no more, and a search fits a pose some
+    # 500 times.
     fit_faces: int = 2000
+    # The best pose's fit below which the object counts as not found (ok false): calibrated
+    # on renders with and without the object (benchmarks/not_found.py, docs/method.md).
+    min_score: float = MIN_SCORE
 
 
 @dataclass(frozen=True)

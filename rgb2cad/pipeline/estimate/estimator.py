@@ -43,17 +43,21 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                for m in matched[:config.matching.pnp_candidates]]
     results.sort(key=lambda r: (r.ok, r.score), reverse=True)
     best = results[0]
+    ok, reason = best.ok, best.reason
+    if ok and config.verify.enabled and best.fit < config.verify.min_score:
+        ok, reason = False, (f"object not found: fit {best.fit:.3f} is below the "
+                             f"{config.verify.min_score:g} of --min-score")
     az, el, inplane = angles_from_rotation(best.cam_from_obj[:3, :3],
                                            repos[best.object_id].up_axis)
     runner_up = None
     if len(results) > 1:
         runner_up = {"object_id": results[1].object_id, "inliers": results[1].inliers}
     return PoseResult(
-        best.object_id, best.ok, best.cam_from_obj, az, el, inplane, best.inliers,
+        best.object_id, ok, best.cam_from_obj, az, el, inplane, best.inliers,
         best.matches, best.fit,
         {"network": features.seconds, "matching": sum(m.seconds for m in matched),
          "pnp": sum(r.seconds_pnp for r in results)},
-        best.reason, runner_up, located, best.inlier_pixels)
+        reason, runner_up, located, best.inlier_pixels)
 
 
 class Estimator:

@@ -71,15 +71,23 @@ class PhotoFeatures:
         return colour_bins(cv2.resize(self.crop, (side, side), interpolation=cv2.INTER_AREA))
 
 
-def check_box(bbox: Box | None, width: int, height: int) -> None:
-    """EstimateError unless the box (x0, y0, x1, y1) is ordered and overlaps the image."""
+def check_box(bbox: Box | None, width: int | None = None, height: int | None = None,
+              image: str = "") -> None:
+    """EstimateError unless the box (x0, y0, x1, y1) is four finite numbers, ordered (of
+    some area), and overlaps the width x height image (where given; `image` names it)."""
     if bbox is None:
         return
+    if len(bbox) != 4 or not np.isfinite(np.asarray(bbox, dtype=float)).all():
+        raise EstimateError(f"box {tuple(bbox)}: needs four finite numbers x0,y0,x1,y1")
     x0, y0, x1, y1 = bbox
     if not (x1 > x0 and y1 > y0):
-        raise EstimateError(f"box {bbox}: needs x0 < x1 and y0 < y1")
+        raise EstimateError(f"box {tuple(bbox)}: needs x0 < x1 and y0 < y1 (a box of some "
+                            "area, in pixels)")
+    if width is None or height is None:
+        return
     if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
-        raise EstimateError(f"box {bbox} lies outside the {width}x{height} image")
+        raise EstimateError(f"{image + ': ' if image else ''}box {tuple(bbox)} lies outside "
+                            f"the {width}x{height} image")
 
 
 @torch.no_grad()

@@ -76,15 +76,94 @@ class PoseResult:
         return record
 
 
+RESULT_SUFFIXES = (".json", ".h5", ".hdf5")
+
+
+def check_results_path(path: Path) -> None:
+    """ValueError unless `path` names a .json or .h5 results file."""
+    if Path(path).suffix not in RESULT_SUFFIXES:
+        raise ValueError(f"{path}: results go to .json or .h5")
+
+
 def write_results(path: Path, results: list[PoseResult]) -> None:
     """`.json`: a list of records; `.h5`: one row per image (docs/formats.md)."""
+    write_records(path, [r.to_json() for r in results])
+
+
+def journal_path(path: Path) -> Path:
+    """Where a batch writing its results to `path` notes each one as it comes."""
     path = Path(path)
-    records = [r.to_json() for r in results]
+    return path.with_name(path.name + ".partial.jsonl")
+
+
+def append_journal(path: Path, record: dict) -> None:
+    """Add one record to the journal of the results file `path`, on disk before returning:
+    a batch killed after it resumes with it."""
+    import os
+
+    with open(journal_path(path), "a") as f:
+        f.write(json.dumps(record) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def read_finished(path: Path) -> dict[str, dict]:
+    """{image: record} of the results file `path` (a finished batch's) and of its journal
+    (a killed one's); a line cut by the kill ends the journal. Where an image is in both,
+    the journal's is the later."""
+    path = Path(path)
+    found: dict[str, dict] = {}
+    if path.is_file():
+        found.update((r["image"], r) for r in _read_records(path) if r.get("image"))
+    journal = journal_path(path)
+    if journal.is_file():
+        for line in journal.read_text().splitlines():
+            try:
+                record = json.loads(line)
+            except ValueError:
+                break
+            if record.get("image"):
+                found[record["image"]] = record
+    return found
+
+
+def _read_records(path: Path) -> list[dict]:
+    """The records of a results file that write_records wrote (.json only: an .h5's rows
+    hold less than the records, and are read back as far as they go)."""
+    if path.suffix == ".json":
+        try:
+            records = json.loads(path.read_text())
+        except ValueError:
+            raise ValueError(f"{path}: not a results file of rgb2cad estimate; give another "
+                             "--out") from None
+        return records if isinstance(records, list) else []
+    with h5py.File(path, "r") as f:
+        if "image" not in f:
+            raise ValueError(f"{path}: not a results file of rgb2cad estimate; give another "
+                             "--out")
+        rows = []
+        for k in range(len(f["image"])):
+            row = {"image": f["image"][k].decode(), "ok": bool(f["ok"][k]),
+                   "reason": f["reason"][k].decode()}
+            object_id = f["object_id"][k].decode()
+            if object_id:
+                row.update({"object_id": object_id, "R": f["R"][k].tolist(),
+                            "t": f["t"][k].tolist(), "inliers": int(f["inliers"][k]),
+                            "fit": float(f["fit"][k]),
+                            **{a: float(f[a][k]) for a in ("azimuth", "elevation", "inplane")}})
+                if np.isfinite(f["located_bbox"][k]).all():
+                    row["located_bbox"] = f["located_bbox"][k].tolist()
+            rows.append(row)
+        return rows
+
+
+def write_records(path: Path, records: list[dict]) -> None:
+    """Write estimate records (PoseResult.to_json) as .json or .h5 (docs/formats.md)."""
+    path = Path(path)
+    check_results_path(path)
     if path.suffix == ".json":
         write_text_atomic(path, json.dumps(records, indent=1) + "\n")
         return
-    if path.suffix not in (".h5", ".hdf5"):
-        raise ValueError(f"{path}: results go to .json or .h5")
     n = len(records)
     nan_pose = np.full((3, 3), np.nan)
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:

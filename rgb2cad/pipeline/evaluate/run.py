@@ -32,6 +32,7 @@ class InstanceResult:
     inliers: int = 0
     keypoints: np.ndarray | None = None  # inlier pixels, for overlays
     reason: str = ""
+    fit: float | None = None  # ours: how well the pose fits the photo (PoseResult.fit)
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -55,11 +56,12 @@ def estimate_instance(method: str, estimator: Estimator, image: np.ndarray, inst
     """One method's estimate of one instance, with its errors against the ground truth."""
     start = time.perf_counter()
     repo = estimator.repos[inst.object_id]
-    pose = np.eye(4)
+    pose, fit = np.eye(4), None
     if method == "ours":
         found = estimator.estimate(image, inst.K, inst.bbox, inst.object_id)
         pose = found.cam_from_obj.copy()
         ok, inliers, kps, reason = found.ok, found.inliers, found.inlier_pixels, found.reason
+        fit = found.fit
     else:
         if method == "template":
             feats = photo_features(estimator.model, image, inst.K, inst.bbox, estimator.config)
@@ -72,7 +74,7 @@ def estimate_instance(method: str, estimator: Estimator, image: np.ndarray, inst
     seconds = time.perf_counter() - start
     errors = (pose_errors(pose[:3, :3], inst.cam_from_obj[:3, :3], repo.up_axis,
                           inst.symmetries) if ok else FAILED)
-    return InstanceResult(inst, method, ok, pose, errors, seconds, inliers, kps, reason)
+    return InstanceResult(inst, method, ok, pose, errors, seconds, inliers, kps, reason, fit)
 
 
 def _by_image(instances: list[Instance], modality: str) -> list[list[Instance]]:
@@ -110,7 +112,9 @@ def _start_worker(model_path, device, repos, config, threads: int) -> None:
     import torch
 
     from rgb2cad.model.checkpoint import load_model
+    from rgb2cad.processes import die_with_parent
 
+    die_with_parent()
     torch.set_num_threads(threads)
     model = None if model_path is None else load_model(model_path, device)
     _WORKER["estimator"] = Estimator(model, repos, config)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from rgb2cad.cache.atomic import remove_stale_temporaries, write_text_atomic
+from rgb2cad.cache.atomic import WriteError, remove_stale_temporaries, write_text_atomic
 from rgb2cad.cache.lock import exclusive_lock
 from rgb2cad.cache.render_index import write_render_index
 from rgb2cad.cache.shards import DEPTH, RGBD, ShardKind, cache_key, check_shard
@@ -58,6 +58,9 @@ class RenderOptions:
     force: bool = False  # re-render shards that are already complete
     exr_codec: str = "NONE"  # the EXRs are read once and deleted: compressing them costs time
     progress: bool = True
+    # Another render into the same cache: wait for it to finish (then skip what it made), or
+    # stop with CacheLockedError naming it.
+    wait: bool = True
 
     def object_timeout(self, num_views: int, seconds_per_view: float = 0.5) -> float:
         if self.timeout_s is not None:
@@ -99,9 +102,15 @@ def render_cache(
     Renders the depth grid of `config` and, when `rgbd.views > 0`, that many randomised colour
     views with aligned object depth. One bad mesh or one Blender crash fails that object only.
     Complete shards whose key matches are skipped unless options.force; damaged ones are
-    rendered again. Raises CacheLockedError while another process renders into out_dir.
+    rendered again. While another process renders into out_dir, waits for it (or, with
+    options.wait False, raises CacheLockedError).
     """
-    with exclusive_lock(Path(out_dir), "rgb2cad render"):
+    def waiting(holder: str) -> None:
+        log.warning("%s: %s is writing to this cache; waiting for it to finish", out_dir,
+                    holder)
+
+    wait = True if options is None else options.wait
+    with exclusive_lock(Path(out_dir), "rgb2cad render", wait, waiting):
         return _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd)
 
 
@@ -161,7 +170,7 @@ def _plan(cad_files: list[CadFile], out_dir: Path, config: RenderConfig, rgbd: R
 
 
 def _failure_reason(exc: Exception, path: Path) -> str:
-    if isinstance(exc, MeshError):
+    if isinstance(exc, (MeshError, WriteError)):  # their messages name the file and the fix
         return str(exc)
     if isinstance(exc, RenderError):
         return f"{path}: {exc}"
