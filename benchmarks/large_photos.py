@@ -26,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.pipeline.datasets import load_bop
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "lmo-dev"
@@ -47,14 +48,15 @@ def _photos(data: Path, out: Path, mpx: float) -> list[tuple[str, Path, list[str
     cv2.imwrite(str(grey), np.full((height, width, 3), 128, np.uint8))
     inst = load_bop(data)[0][0]
     photo = cv2.imread(str(inst.image))
-    s = width / photo.shape[1]
     big = out / f"lmo_{width}x{height}.jpg"
     cv2.imwrite(str(big), cv2.resize(photo, (width, height), interpolation=cv2.INTER_CUBIC),
                 [cv2.IMWRITE_JPEG_QUALITY, 95])
-    K = inst.K
-    # Pixel centres at integers: u' = (u + 0.5) s - 0.5.
-    fx, fy, cx, cy = K[0, 0] * s, K[1, 1] * s, (K[0, 2] + 0.5) * s - 0.5, (K[1, 2] + 0.5) * s - 0.5
-    box = [(v + 0.5) * s - 0.5 for v in inst.bbox]
+    big_from_photo = scale_crop_matrix(0.0, 0.0, photo.shape[1], width)  # K travels with it
+    K = big_from_photo @ inst.K
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    x0, y0, x1, y1 = inst.bbox
+    (bx0, bx1), (by0, by1), _ = big_from_photo @ np.array([[x0, x1], [y0, y1], [1.0, 1.0]])
+    box = [bx0, by0, bx1, by1]
     return [("grey", grey, ["--K", f"{fx},{fy},{cx},{cy}"]),
             ("lmo", big, ["--K", f"{fx},{fy},{cx},{cy}", "--bbox", ",".join(map(str, box)),
                           "--object", inst.object_id])]

@@ -160,14 +160,11 @@ def _object_groups(f: h5py.File) -> dict[str, h5py.Group]:
     return found
 
 
-def list_objects(path: Path, parts: bool = True) -> list[str]:
-    """Object ids with a complete group in the repository and, with `parts`, in its
-    unmerged parts, sorted."""
+def list_objects(path: Path) -> list[str]:
+    """Object ids with a complete group in the repository or in its unmerged parts, sorted."""
     found = set()
-    files = ([Path(path)] if Path(path).is_file() else [])
-    if parts:
-        files += sorted(parts_dir(path).glob("*.h5"))
-    for name in files:
+    files = [Path(path)] if Path(path).is_file() else []
+    for name in files + sorted(parts_dir(path).glob("*.h5")):
         with h5py.File(name, "r") as f:
             found.update(_object_groups(f))
     return sorted(found)

@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 
 Box = tuple[float, float, float, float]  # x0, y0, x1, y1 in image pixels
+AREA_BELOW = 0.25  # scale under which warp reduces by area first (4x and more)
 
 
 def scale_crop_matrix(x0: float, y0: float, crop: float, out_size: int) -> np.ndarray:
@@ -42,9 +43,6 @@ def warp(image: np.ndarray, new_from_old: np.ndarray, out_size: int, nearest: bo
         image, new_from_old = _area_reduced(image, new_from_old, out_size)
     return cv2.warpAffine(image, new_from_old[:2], (out_size, out_size), flags=flags,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-
-
-AREA_BELOW = 0.25  # scale under which warp reduces by area first (4x and more)
 
 
 def _area_reduced(image: np.ndarray, new_from_old: np.ndarray,

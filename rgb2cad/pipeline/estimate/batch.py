@@ -7,7 +7,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rgb2cad.cache.repository import list_objects, read_attrs
 from rgb2cad.geometry.crop import Box
 from rgb2cad.images import InputError, image_size, read_image
 from rgb2cad.pipeline.estimate.camera import CameraError, CameraOptions
@@ -63,7 +62,7 @@ def run_estimate(images: list[Path], run_dir: Path, repo_path: Path,
     journal beside it: a batch stopped or killed and run again skips the images it had
     finished (those that could not be read are tried again). With viz_dir, an overlay each."""
     paths = find_images(images)
-    _check_options(paths, repo_path, camera, bbox, object_id)
+    _check_options(paths, camera, bbox)
     finished: dict[str, dict] = {}
     if out_path is not None:
         check_results_path(out_path)
@@ -95,12 +94,10 @@ def run_estimate(images: list[Path], run_dir: Path, repo_path: Path,
     return summary
 
 
-def _check_options(paths: list[Path], repo_path: Path, camera: CameraOptions,
-                   bbox: Box | None, object_id: str | None) -> None:
+def _check_options(paths: list[Path], camera: CameraOptions, bbox: Box | None) -> None:
     """Options that no photo can make right, refused before any work: CameraError for the
     intrinsics, EstimateError for a box that is malformed or outside a photo (from the
-    photos' headers), OSError or ValueError for a damaged or foreign repository, KeyError for
-    an object the repository lacks."""
+    photos' headers). The repository and the object id are Estimator.load's to check."""
     camera.check()
     check_box(bbox)
     if bbox is not None:
@@ -110,14 +107,6 @@ def _check_options(paths: list[Path], repo_path: Path, camera: CameraOptions,
             except InputError:
                 continue  # reported with the batch, which goes on
             check_box(bbox, width, height, str(path))
-    if not Path(repo_path).is_file():
-        return  # Estimator.load says which command builds it
-    read_attrs(repo_path)  # a damaged or foreign file: OSError or ValueError naming it
-    if object_id is not None:
-        held = list_objects(repo_path, parts=False)
-        if object_id not in held:
-            raise KeyError(f"{repo_path}: unknown object id {object_id!r}; the repository "
-                           f"holds {', '.join(held[:10])}{' ...' if len(held) > 10 else ''}")
 
 
 def _estimate_one(estimator: Estimator, path: Path, camera: CameraOptions, bbox: Box | None,

@@ -79,8 +79,10 @@ class Estimator:
         """From a training run folder (or its model.pt) and the repository exported with it;
         EstimateError where the repository was exported with another model. Raises
         FileNotFoundError, KeyError (an unknown object id) or OSError as the readers do."""
-        model = load_model(run_dir, device)
+        # The repository first: a damaged one or an unknown object id is told before the
+        # model's seconds of loading.
         repos = read_repository(repo_path, object_ids)
+        model = load_model(run_dir, device)
         exported_with = read_attrs(repo_path)
         if exported_with.get("model_sha256") != model_sha256(model):
             raise EstimateError(
