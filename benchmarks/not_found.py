@@ -1,7 +1,8 @@
-"""Calibrating "not found": the best pose's fit on renders with the object, and without it.
+"""Calibrating "not found": the best pose's evidence on renders with the object and without.
 
     python benchmarks/not_found.py --run real-bench/run --repo real-bench/repository.h5 \
-        --cache real-bench/cache [--out not-found-bench] [--views 4] [--workers 2]
+        --cache real-bench/cache [--out not-found-bench] [--views 4] [--workers 2] \
+        [--bop ../shared/data/real/lmo-dev --every 8]
 
 Renders held-out colour views of the catalogue (another seed than training's: other
 cameras, looks and clutter) and estimates, with each view's box:
@@ -10,9 +11,13 @@ cameras, looks and clutter) and estimates, with each view's box:
   not in the repository);
 - empty: photos with no object at all (uniform noise, blurred noise, flat grey, a smooth
   gradient) against each object in turn.
-Prints the fits' quantiles and, for each threshold, the share of right poses kept and of
-absent and empty answers refused, side by side. No real photo is used: the threshold comes
-from renders only (benchmarks/real.py then shows what it does on the real photos).
+Prints the quantiles of the best pose's evidence (PoseResult.evidence, what --min-score
+tests) and of its fit, and for each threshold the share of right poses kept and of absent
+and empty answers refused, side by side. The threshold comes from renders only. With --bop,
+the same on real photos afterwards, reported apart: each instance (at least half visible,
+every N-th photo, its annotated box) against its own object and against the catalogue
+without it. The real photos only measure what the renders' threshold does; nothing of them
+sets it.
 """
 
 from __future__ import annotations
@@ -31,11 +36,17 @@ import numpy as np
 
 from rgb2cad.geometry.viewpoint import geodesic_distance
 from rgb2cad.images import read_image
-from rgb2cad.pipeline.datasets import load_views, write_views_dataset
+from rgb2cad.pipeline.datasets import (
+    load_bop,
+    load_views,
+    select_instances,
+    write_views_dataset,
+)
 from rgb2cad.pipeline.estimate import EstimateConfig, Estimator
+from rgb2cad.pipeline.estimate.config import MIN_SCORE
 from rgb2cad.pipeline.render import RenderConfig, RenderOptions, RGBDConfig, render_cache
 
-THRESHOLDS = (0.0, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3)
+THRESHOLDS = (0.0, 0.01, 0.02, 0.05, 0.075, 0.1, 0.125, 0.15, 0.2, 0.3)
 _WORKER: dict = {}
 
 
@@ -76,7 +87,7 @@ def _start(run: str, repo: str, threads: int) -> None:
 
 
 def _task(kind: str, image: str, K: list, bbox: list, objects: list[str], truth: list | None):
-    """One estimate among `objects` only: (kind, fit, right within pi/6 or None)."""
+    """One estimate among `objects` only: (kind, fit, evidence, right within pi/6 or None)."""
     estimator = _WORKER["estimator"]
     full = estimator.repos
     estimator.repos = {o: full[o] for o in objects}
@@ -88,7 +99,7 @@ def _task(kind: str, image: str, K: list, bbox: list, objects: list[str], truth:
     if truth is not None:
         right = bool(found.ok and found.object_id == objects[0] and geodesic_distance(
             found.cam_from_obj[:3, :3], np.array(truth)[:3, :3]) < np.pi / 6)
-    return kind, float(found.fit), right
+    return kind, float(found.fit), float(found.evidence or 0.0), right
 
 
 def _share(flags: np.ndarray) -> float:
@@ -103,6 +114,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("not-found-bench"))
     parser.add_argument("--views", type=int, default=4, help="held-out views per object")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--bop", type=Path, help="real photos (BOP layout) to check on after")
+    parser.add_argument("--every", type=int, default=8, help="of --bop, every N-th photo")
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
     views = held_out_views(args.cache, args.out, args.views)
@@ -118,34 +131,57 @@ def main() -> None:
     for photo in empty_photos(args.out, size):
         box = [size * 0.3, size * 0.3, size * 0.7, size * 0.7]
         tasks += [("empty", str(photo), views[0].K.tolist(), box, [o], None) for o in objects]
+    if args.bop is not None:
+        instances, _ = load_bop(args.bop)
+        for inst in select_instances(instances, 0.5, args.every):
+            common = (str(inst.image), inst.K.tolist(), list(inst.bbox))
+            tasks.append(("real present", *common, [inst.object_id],
+                          inst.cam_from_obj.tolist()))
+            tasks.append(("real absent", *common,
+                          [o for o in objects if o != inst.object_id], None))
     threads = max(1, (os.cpu_count() or 1) // args.workers)
     with ProcessPoolExecutor(args.workers, multiprocessing.get_context("spawn"),
                              initializer=_start,
                              initargs=(str(args.run), str(args.repo), threads)) as pool:
         results = list(pool.map(_task, *zip(*tasks, strict=True)))
-    fits = {k: np.array([f for kind, f, _ in results if kind == k])
-            for k in ("present", "absent", "empty")}
-    right = np.array([r for kind, _, r in results if kind == "present"])
     print(f"{len(views)} held-out views of {len(objects)} objects, "
-          f"{len(fits['empty'])} empty queries; right poses: {right.mean():.2f}")
-    print("\n| fits | n | min | 5% | 25% | median | 75% | 95% | max |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    groups = {"present, right": fits["present"][right],
-              "present, wrong": fits["present"][~right], **{k: fits[k] for k in
-                                                           ("absent", "empty")}}
-    for name, values in groups.items():
-        if len(values):
-            q = np.quantile(values, [0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0])
-            print(f"| {name} | {len(values)} | " + " | ".join(f"{x:.3f}" for x in q) + " |")
-    print("\n| --min-score | right kept | wrong refused | absent refused | empty refused |")
-    print("| --- | --- | --- | --- | --- |")
-    for t in THRESHOLDS:
-        kept = _share(groups["present, right"] >= t)
-        refused = [_share(values < t) for values in
-                   (groups["present, wrong"], fits["absent"], fits["empty"])]
-        print(f"| {t:g} | {kept:.2f} | " + " | ".join(f"{r:.2f}" for r in refused) + " |")
+          f"{sum(r[0] == 'empty' for r in results)} empty queries")
+    for data, prefix in (("renders", ""), ("real photos", "real ")):
+        rows = [r for r in results if r[0].startswith(prefix) and (prefix or "real" not in r[0])]
+        if rows:
+            _report(data, rows, prefix)
     (args.out / "fits.json").write_text(json.dumps(
         {"results": results, "config": dataclasses.asdict(EstimateConfig())}, indent=1))
+
+
+def _report(data: str, rows: list, prefix: str) -> None:
+    """The quantiles of evidence and fit per group, and the shares kept and refused."""
+    right = np.array([r[3] for r in rows if r[0] == prefix + "present"], dtype=bool)
+    print(f"\n{data}: right poses {right.mean():.2f} of {len(right)}")
+    groups = {}
+    for column, name in ((2, "evidence"), (1, "fit")):
+        values = {k: np.array([r[column] for r in rows if r[0] == prefix + k])
+                  for k in ("present", "absent", "empty")}
+        groups[name] = {"present, right": values["present"][right],
+                        "present, wrong": values["present"][~right],
+                        "absent": values["absent"], "empty": values["empty"]}
+    print("\n| score | group | n | min | 5% | 25% | median | 75% | 95% | max |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for name, by_group in groups.items():
+        for group, values in by_group.items():
+            if len(values):
+                q = np.quantile(values, [0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0])
+                print(f"| {name} | {group} | {len(values)} | "
+                      + " | ".join(f"{x:.3f}" for x in q) + " |")
+    evidence = groups["evidence"]
+    print("\n| --min-score (evidence) | right kept | wrong refused | absent refused "
+          "| empty refused |")
+    print("| --- | --- | --- | --- | --- |")
+    for t in THRESHOLDS:
+        kept = _share(evidence["present, right"] >= t)
+        refused = [_share(evidence[g] < t) for g in ("present, wrong", "absent", "empty")]
+        print(f"| {t:g}{' (default)' if t == MIN_SCORE else ''} | {kept:.2f} | "
+              + " | ".join(f"{r:.2f}" for r in refused) + " |")
 
 
 if __name__ == "__main__":

@@ -164,10 +164,12 @@ def estimate(ctx, **o) -> None:
     """Estimate the object's pose in photos (files or folders of images).
 
     Prints one JSON line per image: image, object_id, R (rows), t (CAD units), azimuth,
-    elevation, inplane (radians), inliers, fit (0..1, how well the pose fits the photo), ok
-    (false with a reason when no pose was found), and located_bbox where the object's box was
-    located (no --bbox). A box from a detector, where there is one, is better: on the demo's
-    views the true boxes give 0.80 Acc_pi/6, located ones 0.57, the whole image 0.46.
+    elevation, inplane (radians), inliers, fit (0..1, how well the pose fits the photo),
+    evidence (0..1, how far the photo supports it above chance), ok (false with a reason when
+    no pose was found, or its evidence is below --min-score), and located_bbox where the
+    object's box was located (no --bbox). A box from a detector, where there is one, is
+    better: on the demo's views the true boxes give 0.80 Acc_pi/6, located ones 0.57, the
+    whole image 0.46.
     An unreadable image is reported by name and the batch goes on. Needs no Blender.
     """
     from rgb2cad.pipeline.estimate import CameraOptions, run_estimate

@@ -53,12 +53,15 @@ HYPOTHESIS_OPTIONS = _stack(
              "search's candidates (they cover rotations that no match reaches); 0 switches "
              "them off."),
     click.option(
-        "--min-score", type=click.FloatRange(min=0.0, max=1.0), default=0.05,
+        "--min-score", type=click.FloatRange(min=0.0, max=1.0), default=0.15,
         show_default=True,
-        help="With --verify: a best pose whose fit is below this counts as not found (ok "
-             "false, reason \"object not found\"): the object is absent, or not in the "
-             "repository. Calibrated on renders with and without the object "
-             "(benchmarks/not_found.py); 0 reports every pose as found."),
+        help="With --verify: a best pose whose evidence (how far the photo's colours and "
+             "edges at it rise above the photo's chance level, 0..1, `evidence` in the "
+             "results) is below this counts as not found (ok false, reason \"object not "
+             "found\"). The default refuses photos with no object (noise, blank, smooth) "
+             "and keeps right poses, calibrated on renders (benchmarks/not_found.py); on "
+             "renders 0.7 also refuses another object's photo, but on real photos it would "
+             "refuse most right poses too. 0 reports every pose as found."),
 )
 
 

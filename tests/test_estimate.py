@@ -86,19 +86,21 @@ def test_estimate_and_evaluate_on_held_out_colour_views(train_cache, tiny_run, r
     assert result.exit_code == 0, result.output
     record = json.loads(result.stdout.splitlines()[0])
     assert {"image", "object_id", "R", "t", "azimuth", "elevation", "inplane", "inliers",
-            "fit", "ok"} <= set(record)
-    assert 0.0 <= record["fit"] <= 1.0
+            "fit", "evidence", "ok"} <= set(record)
+    assert 0.0 <= record["fit"] <= 1.0 and 0.0 <= record["evidence"] <= 1.0
     assert record["object_id"] in ("chair", "mug") and "runner_up" in record
     assert (tmp_path / "viz" / f"{inst.image.stem}.png").is_file()
     with h5py.File(tmp_path / "res.h5", "r") as f:
         assert f["R"].shape == (1, 3, 3) and f["object_id"][0].decode() == record["object_id"]
-        assert f["fit"][0] == record["fit"]
+        assert f["fit"][0] == record["fit"] and f["evidence"][0] == record["evidence"]
         assert np.isnan(f["located_bbox"][0]).all()  # the box was given
 
     out, report = tmp_path / "eval", tmp_path / "report"
     result = runner.invoke(cli, ["-q", "evaluate", "--dataset", f"views:{data}", "--repo",
                                  str(repo), "--model", str(tiny_run), "--out", str(out),
-                                 "--report", str(report), "--size", "128"])
+                                 "--report", str(report), "--size", "128",
+                                 # the templates are the estimate's above, and their own tests'
+                                 "--template-candidates", "0"])
     assert result.exit_code == 0, result.output
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == {"ours", "template", "random"}
@@ -175,7 +177,7 @@ def test_evaluate_on_the_real_ycbv_photo(shared_dir, tmp_path):
     out = tmp_path / "eval"
     result = CliRunner().invoke(cli, ["-q", "evaluate", "--dataset", f"bop:{bop}", "--repo",
                                       str(tmp_path / "repo.h5"), "--model", str(run), "--out",
-                                      str(out), "--size", "128"])
+                                      str(out), "--size", "128", "--template-candidates", "0"])
     assert result.exit_code == 0, result.output
     print(result.output)  # the accuracy, for the log
     csv = (out / "bop_template.csv").read_text().splitlines()

@@ -340,23 +340,54 @@ def test_malformed_options_are_refused_before_any_work(train_cache, repo, tmp_pa
     _one_line_error(result, says)
 
 
-def test_an_absent_object_is_not_found_and_says_so(train_cache, tiny_run, repo):
+def test_an_object_not_there_is_not_found_and_says_so(train_cache, tiny_run, repo, tmp_path):
+    from rgb2cad.images import read_image
     from rgb2cad.pipeline.estimate import EstimateConfig, Estimator
+    from rgb2cad.pipeline.estimate.config import MIN_SCORE
 
     inst = load_views(write_views_dataset(train_cache, train_cache.parent / "nf_views"))[0]
-    from rgb2cad.images import read_image
-
     rgb = read_image(inst.image)
     config = EstimateConfig().replace(templates__candidates=0, verify__min_score=0.0)
     estimator = Estimator.load(tiny_run, repo, config)
     found = estimator.estimate(rgb, inst.K, inst.bbox)
-    assert found.ok and found.reason == ""
+    assert found.ok and found.reason == "" and found.evidence is not None
     estimator.config = config.replace(verify__min_score=1.0)
     missing = estimator.estimate(rgb, inst.K, inst.bbox)
-    assert not missing.ok and missing.reason.startswith(f"object not found: fit {found.fit:.3f}")
+    assert not missing.ok
+    assert missing.reason.startswith(f"object not found: evidence {found.evidence:.3f}")
     # The best guess is still reported, and is the same pose.
     np.testing.assert_array_equal(missing.cam_from_obj, found.cam_from_obj)
     assert missing.to_json()["reason"] == missing.reason
+    # Pure noise: its edges are everywhere and its colours split any silhouette, so the fit
+    # rewards it; the evidence against the photo's own chance level does not, whatever the
+    # model, so the default threshold refuses it.
+    estimator.config = EstimateConfig().replace(templates__candidates=0)
+    noise = np.random.default_rng(0).integers(0, 256, rgb.shape, dtype=np.uint8)
+    guess = estimator.estimate(noise, inst.K, inst.bbox)
+    assert guess.fit > MIN_SCORE > guess.evidence
+    assert not guess.ok and guess.reason.startswith("object not found: evidence")
+
+
+def test_evidence_is_high_at_the_true_pose_and_nil_off_it(train_cache, tiny_run, repo):
+    from rgb2cad.cache.repository import read_repository
+    from rgb2cad.images import read_image
+    from rgb2cad.model.checkpoint import load_model
+    from rgb2cad.pipeline.estimate import EstimateConfig
+    from rgb2cad.pipeline.estimate.estimator import object_presence
+    from rgb2cad.pipeline.estimate.features import photo_features
+    from rgb2cad.pipeline.estimate.outline import OutlineCache
+
+    views = load_views(write_views_dataset(train_cache, train_cache.parent / "ev_views"))
+    config, model, outlines = EstimateConfig(), load_model(tiny_run), OutlineCache()
+    repos = read_repository(repo)
+    for inst in views[:2]:
+        features = photo_features(model, read_image(inst.image), inst.K, inst.bbox, config)
+        repo_ = repos[inst.object_id]
+        truth = object_presence(features, repo_, inst.cam_from_obj, config, outlines)
+        shifted = inst.cam_from_obj.copy()
+        shifted[:3, 3] += shifted[2, 3] * np.array([0.25, 0.0, 0.0])  # a box's width aside
+        assert truth > 0.2, inst.object_id
+        assert object_presence(features, repo_, shifted, config, outlines) < truth / 2
 
 
 def test_a_24_mpx_photo_is_estimated_in_bounded_memory(train_cache, tiny_run, repo, tmp_path):

@@ -54,3 +54,14 @@ def test_a_silhouette_at_the_border_counts_outside_as_background():
     truth = _disc(centre=(5, 64), radius=30)
     bins = colour_bins(_photo(truth))
     assert region_agreement(bins, truth) > 0.99
+
+
+def test_leave_one_out_puts_pure_noise_at_chance_and_keeps_a_real_split():
+    rng = np.random.default_rng(1)
+    noise = colour_bins(rng.integers(0, 256, (128, 128, 3), dtype=np.uint8))
+    disc = _disc()
+    # Counting each pixel in its own histogram, colours seen once look like their own side.
+    assert region_agreement(noise, disc, 3) > 0.8
+    assert abs(region_agreement(noise, disc, 3, leave_one_out=True) - 0.5) < 0.02
+    bins = colour_bins(_photo(disc))
+    assert region_agreement(bins, disc, 3, leave_one_out=True) > 0.99

@@ -25,13 +25,18 @@ def colour_bins(rgb: np.ndarray, levels: int = 16) -> np.ndarray:
 
 
 def region_agreement(bins: np.ndarray, mask: np.ndarray, band_px: int = 6,
-                     levels: int = 16) -> float:
+                     levels: int = 16, leave_one_out: bool = False) -> float:
     """How cleanly a silhouette (H, W) bool splits the colours of the rim around it, in
     [0, 1]: colour histograms of the band band_px wide just inside (foreground) and just
     outside (background), each pixel's posterior of its own side from them (p_f / (p_f + p_b)
     inside, the rest outside), averaged over each side and the two sides averaged. 0.5 means
     no split; 0 where either band has fewer than 10 pixels (a silhouette off the image or
-    thinner than a pixel). `bins` from colour_bins with the same levels."""
+    thinner than a pixel). `bins` from colour_bins with the same levels.
+
+    With leave_one_out, each pixel's posterior comes from the histograms without it: a noisy
+    photo's colours are each seen about once, so with itself counted every pixel looks like
+    its own side and any silhouette splits them (near 1); without, chance gives 0.5. The
+    ranking of poses on an ordinary photo hardly changes; the level at chance does."""
     m = mask.astype(np.uint8)
     if m.sum() < 10:
         return 0.0
@@ -50,9 +55,15 @@ def region_agreement(bins: np.ndarray, mask: np.ndarray, band_px: int = 6,
     if inner.sum() < 10 or outer.sum() < 10:
         return 0.0
     n = levels ** 3
-    fg = np.bincount(b[inner], minlength=n) / inner.sum()
-    bg = np.bincount(b[outer], minlength=n) / outer.sum()
-    # A pixel's posterior of the foreground, with a floor so a lone colour is not certain.
+    b_in, b_out = b[inner], b[outer]
+    n_in, n_out = len(b_in), len(b_out)
+    fg_count = np.bincount(b_in, minlength=n).astype(np.float64)
+    bg_count = np.bincount(b_out, minlength=n).astype(np.float64)
+    own = 1.0 if leave_one_out else 0.0
+    # A pixel's posterior of its own side, with a floor so a lone colour is not certain.
     floor = 0.5 / n
-    posterior = (fg + floor) / (fg + bg + 2 * floor)
-    return float(0.5 * (posterior[b[inner]].mean() + (1.0 - posterior[b[outer]]).mean()))
+    fg, bg = (fg_count[b_in] - own) / (n_in - own), bg_count[b_in] / n_out
+    inside_right = (fg + floor) / (fg + bg + 2 * floor)
+    fg, bg = fg_count[b_out] / n_in, (bg_count[b_out] - own) / (n_out - own)
+    outside_right = (bg + floor) / (fg + bg + 2 * floor)
+    return float(0.5 * (inside_right.mean() + outside_right.mean()))

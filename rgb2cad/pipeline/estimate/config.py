@@ -7,9 +7,10 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 
-# VerifyConfig.min_score's default: the median fit of renders without any object
-# (benchmarks/not_found.py); real photos' right poses fit 0.09 and more (docs/method.md).
-MIN_SCORE = 0.05
+# VerifyConfig.min_score's default: above the evidence (scoring.presence) of every photo
+# without any object among the renders of benchmarks/not_found.py (at most 0.12), below that
+# of every right pose, rendered (0.74 and more) or real (0.22 and more; docs/method.md).
+MIN_SCORE = 0.15
 
 
 @dataclass(frozen=True)
@@ -43,8 +44,9 @@ class VerifyConfig:
     # faces: a silhouette on the 16 x 16 grid needs no more, and a search fits a pose some
     # 500 times.
     fit_faces: int = 2000
-    # The best pose's fit below which the object counts as not found (ok false): calibrated
-    # on renders with and without the object (benchmarks/not_found.py, docs/method.md).
+    # The best pose's evidence (scoring.presence) below which the object counts as not found
+    # (ok false): calibrated on renders with and without the object (benchmarks/not_found.py,
+    # docs/method.md).
     min_score: float = MIN_SCORE
 
 

@@ -16,6 +16,7 @@ from rgb2cad.pipeline.estimate.features import EstimateError, locate_object, pho
 from rgb2cad.pipeline.estimate.matching import match_object
 from rgb2cad.pipeline.estimate.outline import OutlineCache
 from rgb2cad.pipeline.estimate.result import PoseResult
+from rgb2cad.pipeline.estimate.scoring import presence
 from rgb2cad.pipeline.estimate.solve import solve_object
 
 
@@ -44,8 +45,12 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     results.sort(key=lambda r: (r.ok, r.score), reverse=True)
     best = results[0]
     ok, reason = best.ok, best.reason
-    if ok and config.verify.enabled and best.fit < config.verify.min_score:
-        ok, reason = False, (f"object not found: fit {best.fit:.3f} is below the "
+    evidence = None
+    if ok and config.verify.enabled:
+        evidence = object_presence(features, repos[best.object_id], best.cam_from_obj, config,
+                                   outlines)
+    if evidence is not None and evidence < config.verify.min_score:
+        ok, reason = False, (f"object not found: evidence {evidence:.3f} is below the "
                              f"{config.verify.min_score:g} of --min-score")
     az, el, inplane = angles_from_rotation(best.cam_from_obj[:3, :3],
                                            repos[best.object_id].up_axis)
@@ -57,7 +62,16 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
         best.matches, best.fit,
         {"network": features.seconds, "matching": sum(m.seconds for m in matched),
          "pnp": sum(r.seconds_pnp for r in results)},
-        reason, runner_up, located, best.inlier_pixels)
+        reason, runner_up, located, best.inlier_pixels, evidence=evidence)
+
+
+def object_presence(features, repo: ObjectRepository, cam_from_obj: np.ndarray,
+                    config: EstimateConfig, outlines: OutlineCache) -> float | None:
+    """scoring.presence of `repo`'s object at a pose, on the meshes the searches use."""
+    edges = outlines.edges(repo, config.edges.faces, config.verify.fit_faces,
+                           config.edges.crease_deg)
+    return presence(features, outlines.fit_repository(repo, config.verify.fit_faces), edges,
+                    cam_from_obj, config)
 
 
 class Estimator:

@@ -50,6 +50,9 @@ class PoseResult:
     located_bbox: tuple | None = None  # (x0, y0, x1, y1) where the box was located
     inlier_pixels: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (I, 2)
     image: str | None = None  # the photo's path, in a batch
+    # How far the photo's evidence for the pose rises above chance, 0..1 (scoring.presence;
+    # what --min-score tests); None where it was not measured (a depth map, no verify).
+    evidence: float | None = None
 
     @classmethod
     def failure(cls, image: str, reason: str) -> PoseResult:
@@ -66,7 +69,7 @@ class PoseResult:
             "R": self.cam_from_obj[:3, :3].tolist(), "t": self.cam_from_obj[:3, 3].tolist(),
             "azimuth": self.azimuth, "elevation": self.elevation, "inplane": self.inplane,
             "inliers": self.inliers, "matches": self.matches, "fit": self.fit,
-            "seconds": self.seconds})
+            "evidence": self.evidence, "seconds": self.seconds})
         if self.located_bbox is not None:
             record["located_bbox"] = [round(v, 1) for v in self.located_bbox]
         if not self.ok:
@@ -149,12 +152,18 @@ def _read_records(path: Path) -> list[dict]:
             if object_id:
                 row.update({"object_id": object_id, "R": f["R"][k].tolist(),
                             "t": f["t"][k].tolist(), "inliers": int(f["inliers"][k]),
-                            "fit": float(f["fit"][k]),
+                            "fit": float(f["fit"][k]), "evidence": _finite_or_none(
+                                f["evidence"][k] if "evidence" in f else np.nan),
                             **{a: float(f[a][k]) for a in ("azimuth", "elevation", "inplane")}})
                 if np.isfinite(f["located_bbox"][k]).all():
                     row["located_bbox"] = f["located_bbox"][k].tolist()
             rows.append(row)
         return rows
+
+
+def _finite_or_none(value) -> float | None:
+    value = float(value)
+    return value if np.isfinite(value) else None
 
 
 def write_records(path: Path, records: list[dict]) -> None:
@@ -182,6 +191,9 @@ def write_records(path: Path, records: list[dict]) -> None:
         f.create_dataset("inliers", data=np.array([r.get("inliers", 0) for r in records]))
         f.create_dataset("fit", data=np.array([r.get("fit", np.nan) for r in records],
                                               dtype=np.float64))
+        f.create_dataset("evidence", data=np.array(
+            [np.nan if r.get("evidence") is None else r["evidence"] for r in records],
+            dtype=np.float64))
         f.create_dataset("reason", data=[r.get("reason", "") for r in records], dtype=text)
         f.create_dataset("located_bbox", data=np.array(
             [r.get("located_bbox", [np.nan] * 4) for r in records], dtype=np.float64)

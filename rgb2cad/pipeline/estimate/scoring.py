@@ -96,6 +96,38 @@ def region_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np
         ** config.region.power
 
 
+def _evidence_norm(features: PhotoFeatures) -> float:
+    """What edge_evidence's log-likelihood ratio is divided by: any count that does not
+    depend on the pose ranks alike; the box's half perimeter (2 px samples of its perimeter)
+    keeps the ratio per point near -2..2."""
+    x0, y0, x1, y1 = features.box or np.array([1, 1, 3, 3]) * features.input_size / 4
+    return ((x1 - x0) + (y1 - y0)) or 1.0
+
+
+def presence(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
+             cam_from_obj: np.ndarray, config: EstimateConfig) -> float | None:
+    """How far the photo's evidence for the object at a pose rises above chance, in [0, 1]
+    (0: none; docs/method.md, "Not found"): how far the silhouette splits the colours of its
+    rim beyond chance, 2 x region_agreement - 1 with leave-one-out (0 for pure noise, which
+    any silhouette splits when each pixel counts in its own histogram), floored at 0; times
+    a penalty where the photo's edges are rarer at the model's than by chance (a blank or
+    smooth photo): min(1, 2 x logistic(edge_evidence)) at the broad tolerance, 1 at or above
+    chance. Both test the photo against its own chance level. None where they cannot be
+    measured (a depth map, no keypoint map or no outline)."""
+    if (features.edge_field is None or features.colour_bins is None
+            or features.prob_map is None or len(repo.outline_faces) == 0):
+        return None
+    split = region_agreement(features.colour_bins, fit_raster(features, repo, cam_from_obj),
+                             config.region.band_px, leave_one_out=True)
+    tau_px = config.edges.tau_px[0]
+    llr = edge_evidence(features.edge_field, edges, features.K_crop, cam_from_obj,
+                        hidden_edge_depth(repo), tau_px,
+                        chance_agreement(features.edge_field, tau_px),
+                        _evidence_norm(features), *config.edges.show)
+    edges_factor = min(1.0, 1.0 + float(np.tanh(0.5 * llr)))  # 2 x logistic, -inf gives 0
+    return max(0.0, 2.0 * split - 1.0) * edges_factor
+
+
 def hidden_edge_depth(repo: ObjectRepository) -> float:
     """How far behind the surface seen an edge point counts as hidden, CAD units."""
     return 0.03 * repo.size
@@ -113,10 +145,7 @@ def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                                   tolerance, tau_px)
     else:
         chance = chance_agreement(features.edge_field, tau_px)
-        # Any count that does not depend on the pose ranks alike; the box's perimeter in
-        # 2 px samples keeps the ratio per point near -2..2 for the logistic.
-        x0, y0, x1, y1 = features.box or np.array([1, 1, 3, 3]) * features.input_size / 4
-        norm = ((x1 - x0) + (y1 - y0)) or 1.0
+        norm = _evidence_norm(features)
 
         def agreement(pose):
             llr = edge_evidence(features.edge_field, edges, features.K_crop, pose,

@@ -33,6 +33,7 @@ class InstanceResult:
     keypoints: np.ndarray | None = None  # inlier pixels, for overlays
     reason: str = ""
     fit: float | None = None  # ours: how well the pose fits the photo (PoseResult.fit)
+    evidence: float | None = None  # ours: its evidence above chance (PoseResult.evidence)
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -56,12 +57,12 @@ def estimate_instance(method: str, estimator: Estimator, image: np.ndarray, inst
     """One method's estimate of one instance, with its errors against the ground truth."""
     start = time.perf_counter()
     repo = estimator.repos[inst.object_id]
-    pose, fit = np.eye(4), None
+    pose, fit, evidence = np.eye(4), None, None
     if method == "ours":
         found = estimator.estimate(image, inst.K, inst.bbox, inst.object_id)
         pose = found.cam_from_obj.copy()
         ok, inliers, kps, reason = found.ok, found.inliers, found.inlier_pixels, found.reason
-        fit = found.fit
+        fit, evidence = found.fit, found.evidence
     else:
         if method == "template":
             feats = photo_features(estimator.model, image, inst.K, inst.bbox, estimator.config)
@@ -74,7 +75,8 @@ def estimate_instance(method: str, estimator: Estimator, image: np.ndarray, inst
     seconds = time.perf_counter() - start
     errors = (pose_errors(pose[:3, :3], inst.cam_from_obj[:3, :3], repo.up_axis,
                           inst.symmetries) if ok else FAILED)
-    return InstanceResult(inst, method, ok, pose, errors, seconds, inliers, kps, reason, fit)
+    return InstanceResult(inst, method, ok, pose, errors, seconds, inliers, kps, reason, fit,
+                          evidence)
 
 
 def _by_image(instances: list[Instance], modality: str) -> list[list[Instance]]:

@@ -69,7 +69,7 @@ def write_outputs(out_dir: Path, results: dict[str, list[InstanceResult]], summa
                      "object_id": r.instance.object_id, "ok": r.ok, "inliers": r.inliers,
                      "errors": r.errors, "R": r.cam_from_obj[:3, :3].tolist(),
                      "t": r.cam_from_obj[:3, 3].tolist(), "reason": r.reason,
-                     "fit": r.fit, "seconds": r.seconds, **r.instance.key}
+                     "fit": r.fit, "evidence": r.evidence, "seconds": r.seconds, **r.instance.key}
                     for m, rows in results.items() for r in rows]
     write_text_atomic(out_dir / "results.json", json.dumps(per_instance, indent=1) + "\n")
     for method, rows in results.items():
