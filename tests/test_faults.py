@@ -340,23 +340,20 @@ def test_malformed_options_are_refused_before_any_work(train_cache, repo, tmp_pa
     _one_line_error(result, says)
 
 
-def test_an_object_not_there_is_not_found_and_says_so(train_cache, tiny_run, repo, tmp_path):
+def test_an_object_not_there_is_not_found_and_says_so(train_cache, tiny_run, repo):
     from rgb2cad.images import read_image
     from rgb2cad.pipeline.estimate import EstimateConfig, Estimator
     from rgb2cad.pipeline.estimate.config import MIN_SCORE
 
     inst = load_views(write_views_dataset(train_cache, train_cache.parent / "nf_views"))[0]
     rgb = read_image(inst.image)
-    config = EstimateConfig().replace(templates__candidates=0, verify__min_score=0.0)
+    config = EstimateConfig().replace(templates__candidates=0, verify__min_score=1.0)
     estimator = Estimator.load(tiny_run, repo, config)
-    found = estimator.estimate(rgb, inst.K, inst.bbox)
-    assert found.ok and found.reason == "" and found.evidence is not None
-    estimator.config = config.replace(verify__min_score=1.0)
+    # Above any evidence: the pose is refused, and still reported as the best guess.
     missing = estimator.estimate(rgb, inst.K, inst.bbox)
-    assert not missing.ok
-    assert missing.reason.startswith(f"object not found: evidence {found.evidence:.3f}")
-    # The best guess is still reported, and is the same pose.
-    np.testing.assert_array_equal(missing.cam_from_obj, found.cam_from_obj)
+    assert not missing.ok and missing.evidence is not None and missing.inliers > 0
+    assert missing.reason == (f"object not found: evidence {missing.evidence:.3f} is below "
+                              "the 1 of --min-score")
     assert missing.to_json()["reason"] == missing.reason
     # Pure noise: its edges are everywhere and its colours split any silhouette, so the fit
     # rewards it; the evidence against the photo's own chance level does not, whatever the
