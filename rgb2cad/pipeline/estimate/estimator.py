@@ -12,7 +12,12 @@ from rgb2cad.geometry.crop import Box
 from rgb2cad.geometry.viewpoint import angles_from_rotation
 from rgb2cad.model.checkpoint import LoadedModel, load_model, model_sha256
 from rgb2cad.pipeline.estimate.config import EstimateConfig
-from rgb2cad.pipeline.estimate.features import EstimateError, locate_object, photo_features
+from rgb2cad.pipeline.estimate.features import (
+    EstimateError,
+    PhotoFeatures,
+    locate_object,
+    photo_features,
+)
 from rgb2cad.pipeline.estimate.matching import match_object
 from rgb2cad.pipeline.estimate.outline import OutlineCache
 from rgb2cad.pipeline.estimate.result import PoseResult
@@ -65,7 +70,7 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
         reason, runner_up, located, best.inlier_pixels, evidence=evidence)
 
 
-def object_presence(features, repo: ObjectRepository, cam_from_obj: np.ndarray,
+def object_presence(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
                     config: EstimateConfig, outlines: OutlineCache) -> float | None:
     """scoring.presence of `repo`'s object at a pose, on the meshes the searches use."""
     edges = outlines.edges(repo, config.edges.faces, config.verify.fit_faces,
