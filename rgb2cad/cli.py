@@ -14,6 +14,7 @@ from rgb2cad.cli_options import (
     ESTIMATE_OPTIONS,
     EVALUATE_OPTIONS,
     EXPORT_OPTIONS,
+    MERGE_OPTIONS,
     RENDER_OPTIONS,
     TRAIN_OPTIONS,
 )
@@ -88,7 +89,8 @@ def render(ctx, **o) -> None:
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     options = RenderOptions(workers=o["workers"], timeout_s=o["timeout_s"],
-                            keep_exr=o["keep_exr"], force=o["force"], progress=progress)
+                            keep_exr=o["keep_exr"], force=o["force"], progress=progress,
+                            shard=o["shard"])
     cad_dir = o["cad_dir"] or write_builtin_objects(o["out_dir"] / "builtin_cad")
     try:
         summary = render_cache(cad_dir, o["out_dir"], config, options, rgbd=rgbd)
@@ -148,13 +150,44 @@ def export(ctx, **o) -> None:
         summary = export_repository(
             o["cache_dir"], o["run_dir"], o["out_path"], list(o["objects"]) or None,
             ExportConfig(views=o["views"], keypoints=o["keypoints"]), o["force"],
-            progress=not ctx.obj["quiet"], device=o["device"])
+            progress=not ctx.obj["quiet"], device=o["device"], shard=o["shard"])
     except (ExportError, FileNotFoundError, ValueError) as exc:
         raise click.ClickException(str(exc)) from None
     click.echo(f"exported {len(summary.exported)}, already there {len(summary.skipped)}, "
                f"failed {len(summary.failed)} objects; repository: {o['out_path']}")
     if not summary.ok:
         ctx.exit(1)
+
+
+@main.command()
+@MERGE_OPTIONS
+def merge(out, sources) -> None:
+    """Merge what share jobs (--shard I/N) wrote: render caches or repositories.
+
+    `rgb2cad merge OUT CACHE...` copies the caches' shards into the cache OUT and writes its
+    index.json; `rgb2cad merge CACHE` alone rebuilds the index of a cache that shares were
+    rendered into. `rgb2cad merge OUT.h5 REPO.h5...` writes one repository of theirs (one
+    model). The result is what one job over the whole catalogue writes.
+    """
+    from rgb2cad.cache.lock import CacheLockedError
+
+    repositories = [s for s in sources if s.is_file()]
+    try:
+        if repositories or out.suffix == ".h5":
+            from rgb2cad.cache.repository import merge_repositories
+
+            if len(repositories) != len(sources) or not sources:
+                raise click.UsageError("merge OUT.h5 REPO.h5...: give repository files only")
+            ids = merge_repositories(out, list(sources))
+            click.echo(f"{len(ids)} objects; repository: {out}")
+            return
+        from rgb2cad.pipeline.render.merge import merge_caches
+
+        summary = merge_caches(out, list(sources))
+    except (OSError, ValueError, CacheLockedError) as exc:
+        raise click.ClickException(str(exc)) from None
+    click.echo(f"{summary.objects} objects ({summary.copied} shards copied, "
+               f"{len(summary.failed)} failed in their renders); cache: {out}")
 
 
 @main.command()

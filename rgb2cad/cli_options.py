@@ -10,6 +10,23 @@ from pathlib import Path
 import click
 
 
+def _share(ctx, param, value):
+    """--shard I/N parsed into a Share (None when absent)."""
+    if value is None:
+        return None
+    from rgb2cad.pipeline.sharding import Share
+
+    try:
+        return Share.parse(value)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+
+
+SHARD_HELP = ("Only share I of N of the catalogue (1 <= I <= N), balanced by mesh size and the "
+              "same in every job: N jobs (a Slurm array, N machines) each take one share, into "
+              "one shared {into} or N, then `rgb2cad merge` (docs/scaling.md).")
+
+
 def _stack(*options):
     """One decorator applying click options in the order written (the first on top)."""
     def apply(command):
@@ -106,6 +123,9 @@ RENDER_OPTIONS = _stack(
                       "views)."),
     click.option("--keep-exr", is_flag=True, help="Keep Blender's EXR files under OUT/exr/."),
     click.option("--force", is_flag=True, help="Render again even where a complete shard exists."),
+    click.option("--shard", callback=_share, metavar="I/N",
+                 help=SHARD_HELP.format(into="cache folder (its index.json is rebuilt as each "
+                                             "share finishes)")),
 )
 
 
@@ -166,8 +186,18 @@ EXPORT_OPTIONS = _stack(
                  help="Views per object, spread over the view sphere."),
     click.option("--keypoints", type=click.IntRange(min=1), default=100, show_default=True,
                  help="Top-scoring keypoints per view."),
-    click.option("--force", is_flag=True, help="Rewrite the repository from scratch."),
+    click.option("--force", is_flag=True, help="Rewrite the repository from scratch (with "
+                                               "--shard: export that share's objects again)."),
     click.option("--device", default="cpu", show_default=True),
+    click.option("--shard", callback=_share, metavar="I/N",
+                 help=SHARD_HELP.format(into="repository (each object a part of its own, merged "
+                                             "under a lock)")),
+)
+
+
+MERGE_OPTIONS = _stack(
+    click.argument("out", type=click.Path(path_type=Path)),
+    click.argument("sources", nargs=-1, type=click.Path(exists=True, path_type=Path)),
 )
 
 

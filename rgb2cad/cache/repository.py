@@ -26,7 +26,12 @@ from urllib.parse import quote
 import h5py
 import numpy as np
 
-from rgb2cad.cache.atomic import remove_dead_temporaries, write_bytes_atomic
+from rgb2cad.cache.atomic import (
+    WriteError,
+    atomic_path,
+    remove_dead_temporaries,
+    write_bytes_atomic,
+)
 from rgb2cad.cache.lock import file_lock
 
 log = logging.getLogger(__name__)
@@ -115,29 +120,75 @@ def merge_parts(path: Path, on_wait=None) -> list[str]:
             return []
         remove_dead_temporaries(path.parent, f"{path.name}.tmp-*")  # of killed merges
         remove_dead_temporaries(parts_dir(path), "*.tmp-*")  # of killed exports
-        merged: list[str] = []
-        buffer = io.BytesIO()  # the whole file is written at once: see write_object
-        with h5py.File(buffer, "w") as out:
-            with h5py.File(parts[-1], "r") as newest:
-                attrs = dict(newest.attrs)
-            _write_attrs(out, attrs)
-            if path.is_file():
-                with h5py.File(path, "r") as old:
-                    for oid, g in _object_groups(old).items():
-                        _copy_group(g, out, oid)
-            for part in parts:
-                with h5py.File(part, "r") as f:
-                    if f.attrs.get("model_sha256") != attrs.get("model_sha256"):
-                        log.warning("%s: exported with another model; left out", part)
-                        continue
-                    for oid, g in _object_groups(f).items():
-                        _copy_group(g, out, oid)
-                        merged.append(oid)
-        write_bytes_atomic(path, buffer.getvalue(), f"the finished objects wait in "
-                           f"{parts_dir(path)}: free disk space and run `rgb2cad export` again")
+        attrs = _file_attrs(parts[-1])
+        kept = []
+        for part in parts:
+            if _file_attrs(part).get("model_sha256") != attrs.get("model_sha256"):
+                log.warning("%s: exported with another model; left out", part)
+            else:
+                kept.append(part)
+        merged = _write_merged(path, attrs, ([path] if path.is_file() else []) + kept,
+                               f"the finished objects wait in {parts_dir(path)}: free disk "
+                               "space and run `rgb2cad export` again")
         for part in parts:
             part.unlink(missing_ok=True)
-        return merged
+        return [oid for oid, source in merged.items() if source != path]
+
+
+def merge_repositories(path: Path, sources: list[Path]) -> list[str]:
+    """Write the repository at `path` holding the objects of the repositories `sources`
+    (later ones win an object id they share), exported with one model: the file one export
+    of all their objects writes. Returns the object ids; ValueError naming the file exported
+    with another model, OSError naming one that cannot be read or written."""
+    path = Path(path)
+    sources = [Path(s) for s in sources]
+    with file_lock(path.with_name(path.name + ".lock"), "rgb2cad merge", True):
+        attrs = None
+        for source in sources:
+            with _open_repository(source) as f:
+                found = dict(f.attrs)
+            if attrs is None:
+                attrs = found
+            elif found.get("model_sha256") != attrs.get("model_sha256"):
+                raise ValueError(f"{source}: exported with another model than {sources[0]} "
+                                 f"({found.get('model_path')}); merge the repositories of "
+                                 "one model, or export it again with that model")
+        if attrs is None:
+            raise ValueError("no repository to merge")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return sorted(_write_merged(path, attrs, sources, "free disk space and merge again"))
+
+
+def _file_attrs(path: Path) -> dict:
+    with h5py.File(path, "r") as f:
+        return dict(f.attrs)
+
+
+def _write_merged(path: Path, attrs: dict, sources: list[Path], fix: str) -> dict[str, Path]:
+    """Write `path` (through a temporary file, renamed) with `attrs` and the complete object
+    groups of `sources`, later sources winning, in object-id order: the bytes depend on
+    what is merged, not on the order the objects were exported in. Returns object id ->
+    the source it came from."""
+    winners: dict[str, Path] = {}
+    for source in sources:
+        with h5py.File(source, "r") as f:
+            winners.update({oid: source for oid in _object_groups(f)})
+    try:  # on disk, not in memory: a catalogue of thousands of objects outgrows the memory
+        with atomic_path(path) as tmp, h5py.File(tmp, "w") as out:
+            _write_attrs(out, {k: v for k, v in attrs.items() if k != "format"})
+            open_file, handle, groups = None, None, {}
+            for oid in sorted(winners):
+                if winners[oid] != open_file:  # one file open at a time, of thousands
+                    if handle is not None:
+                        handle.close()
+                    open_file, handle = winners[oid], h5py.File(winners[oid], "r")
+                    groups = _object_groups(handle)
+                _copy_group(groups[oid], out, oid)
+            if handle is not None:
+                handle.close()
+    except OSError as exc:
+        raise WriteError(f"{path}: cannot write ({exc}); {fix}") from None
+    return winners
 
 
 def _copy_group(g: h5py.Group, out: h5py.File, object_id: str) -> None:

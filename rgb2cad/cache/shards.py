@@ -95,10 +95,13 @@ class ShardWriter:
         for name, (trailing, dtype) in self.kind.per_view.items():
             shape = (*self._hw, *trailing)
             # One chunk per view: readers fetch single views; fletcher32 makes a corrupted
-            # chunk fail loudly on read; lzf is fast and shrinks the zero background ten-fold.
+            # chunk fail loudly on read; deflate at level 1 shrinks the zero background ten-fold
+            # as fast as lzf, and unlike lzf (whose hash table starts uninitialised) writes
+            # the same bytes for the same views, so shards merged from share jobs are
+            # byte-for-byte those of one job.
             self._views[name] = self._file.create_dataset(
                 name, shape=(self.num_views, *shape), dtype=dtype, chunks=(1, *shape),
-                compression="lzf", shuffle=True, fletcher32=True)
+                compression="gzip", compression_opts=1, shuffle=True, fletcher32=True)
         return self
 
     def write_view(self, index: int, **arrays: np.ndarray) -> None:

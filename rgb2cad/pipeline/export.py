@@ -30,6 +30,7 @@ from rgb2cad.geometry.camera import backproject_pixels
 from rgb2cad.model.checkpoint import LoadedModel, load_model, model_sha256
 from rgb2cad.model.data import object_size
 from rgb2cad.model.encoding import encode_depth
+from rgb2cad.pipeline.sharding import Share, object_cost, select_share
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +132,13 @@ def _outline_mesh(cad_dir: Path, entry: CacheEntry, max_faces: int):
     return vertices[used], inverse.reshape(-1, 3)
 
 
+def _mesh_cost(cad_dir: Path, entry: CacheEntry) -> float:
+    try:
+        return object_cost((cad_dir / entry.mesh_path).stat().st_size)
+    except OSError:  # the CAD folder is not here: every object costs the same
+        return object_cost(None)
+
+
 @dataclass
 class ExportSummary:
     exported: list[str] = field(default_factory=list)  # object ids written now
@@ -145,15 +153,19 @@ class ExportSummary:
 def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
                       object_ids: list[str] | None = None,
                       config: ExportConfig = ExportConfig(), force: bool = False,
-                      progress: bool = True, device: str = "cpu") -> ExportSummary:
+                      progress: bool = True, device: str = "cpu",
+                      shard: Share | None = None) -> ExportSummary:
     """Write (or complete) the repository at out_path with the model of run_dir, from the
-    render cache at cache_dir; one object's failure never loses the others."""
+    render cache at cache_dir; one object's failure never loses the others. With `shard`,
+    only that share of the objects (by id and mesh size, the split of `render --shard`):
+    N jobs export into one repository (each object a part of its own, merged under a lock)
+    or into N, merged with `rgb2cad merge`."""
     from tqdm import tqdm
 
     model = load_model(run_dir, device)
     sha = model_sha256(model)
     out_path = Path(out_path)
-    if force:
+    if force and shard is None:
         out_path.unlink(missing_ok=True)
         shutil.rmtree(parts_dir(out_path), ignore_errors=True)
     elif out_path.exists():
@@ -172,11 +184,14 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
     cad_dir = Path(json.loads((Path(cache_dir) / "index.json").read_text())["cad_dir"])
     summary = ExportSummary()
     wanted = object_ids or sorted(entries)
+    if shard is not None:
+        mine = select_share({o: _mesh_cost(cad_dir, entries[o]) for o in entries}, shard)
+        wanted = [o for o in wanted if o in mine or o not in entries]
     for oid in wanted:
         if oid not in entries:
             summary.failed[oid] = (f"unknown object id {oid!r}: not in {cache_dir}/index.json")
             log.error("%s", summary.failed[oid])
-    done = set(list_objects(out_path))
+    done = set() if force else set(list_objects(out_path))
     todo = [o for o in wanted if o in entries and o not in done]
     summary.skipped = [o for o in wanted if o in done]
     file_attrs = {"model_path": str(model.path), "model_sha256": sha,

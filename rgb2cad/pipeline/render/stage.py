@@ -2,6 +2,7 @@
 
 Layout of the cache folder (docs/formats.md):
     index.json            objects of the last run and their shards, failures with reasons
+    index.d/<I>-of-<N>.json   the same, of one share (`--shard I/N`); index.json is their union
     render_config.json    the settings of the last run (RenderConfig and RGBDConfig)
     shards/<key>.h5       depth grid, one per (mesh content, render config)
     rgbd/<key>.h5         colour views with object depth, one per (mesh content, rgbd config)
@@ -24,8 +25,13 @@ from pathlib import Path
 from tqdm import tqdm
 
 from rgb2cad.cache.atomic import WriteError, remove_stale_temporaries, write_text_atomic
-from rgb2cad.cache.lock import exclusive_lock
-from rgb2cad.cache.render_index import write_render_index
+from rgb2cad.cache.lock import exclusive_lock, file_lock
+from rgb2cad.cache.render_index import (
+    INDEX_NAME,
+    SHARE_INDEX_DIR,
+    rebuild_render_index,
+    write_render_index,
+)
 from rgb2cad.cache.shards import DEPTH, RGBD, ShardKind, cache_key, check_shard
 from rgb2cad.pipeline.meshes import (
     CadFile,
@@ -43,6 +49,7 @@ from rgb2cad.pipeline.render.jobs import (
     render_object,
     rgbd_view_plan,
 )
+from rgb2cad.pipeline.sharding import Share, object_cost, select_share
 
 log = logging.getLogger(__name__)
 SHARD_FOLDERS = {DEPTH.name: "shards", RGBD.name: "rgbd"}
@@ -61,6 +68,9 @@ class RenderOptions:
     # Another render into the same cache: wait for it to finish (then skip what it made), or
     # stop with CacheLockedError naming it.
     wait: bool = True
+    # Only this share of the catalogue (N jobs into one shared folder or N folders); the
+    # other shares' jobs may write to the same cache meanwhile.
+    shard: Share | None = None
 
     def object_timeout(self, num_views: int, seconds_per_view: float = 0.5) -> float:
         if self.timeout_s is not None:
@@ -109,19 +119,29 @@ def render_cache(
         log.warning("%s: %s is writing to this cache; waiting for it to finish", out_dir,
                     holder)
 
-    wait = True if options is None else options.wait
-    with exclusive_lock(Path(out_dir), "rgb2cad render", wait, waiting):
+    options = options or RenderOptions()
+    if options.shard is None:
+        lock = exclusive_lock(Path(out_dir), "rgb2cad render", options.wait, waiting)
+    else:  # the shares of one catalogue run side by side; one job per share
+        lock = file_lock(Path(out_dir) / f".lock-{options.shard.tag}",
+                         f"rgb2cad render --shard {options.shard.index}/{options.shard.count}",
+                         options.wait, waiting)
+    with lock:
         return _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd)
 
 
-def _prepare(out_dir: Path, config: RenderConfig, rgbd: RGBDConfig) -> None:
-    """Folders made, what an interrupted run left half-written removed, settings written."""
+def _prepare(out_dir: Path, config: RenderConfig, rgbd: RGBDConfig, work: Path,
+             sharded: bool) -> None:
+    """Folders made, what an interrupted run left half-written removed, settings written.
+    A share leaves the other shares' files alone (they may be writing them now); it removes
+    its own leftovers once it knows its shards (_remove_own_leftovers)."""
     for folder in SHARD_FOLDERS.values():
         (out_dir / folder).mkdir(parents=True, exist_ok=True)
-    stale = sum(remove_stale_temporaries(out_dir / f) for f in SHARD_FOLDERS.values())
-    if stale + remove_stale_temporaries(out_dir):
-        log.info("removed half-written file(s) of an interrupted run")
-    shutil.rmtree(out_dir / "work", ignore_errors=True)
+    if not sharded:
+        stale = sum(remove_stale_temporaries(out_dir / f) for f in SHARD_FOLDERS.values())
+        if stale + remove_stale_temporaries(out_dir):
+            log.info("removed half-written file(s) of an interrupted run")
+    shutil.rmtree(work, ignore_errors=True)
     settings = {"render_config": json.loads(config.to_json()),
                 "rgbd_config": json.loads(rgbd.to_json())}
     write_text_atomic(out_dir / "render_config.json", json.dumps(settings, indent=1) + "\n")
@@ -177,22 +197,55 @@ def _failure_reason(exc: Exception, path: Path) -> str:
     return f"{path}: unexpected {type(exc).__name__}: {exc}"
 
 
+def _share_of(cad_files: list[CadFile], share: Share | None) -> list[CadFile]:
+    """The CAD files of `share`, balanced by file size (the same split in every job)."""
+    if share is None:
+        return cad_files
+    costs = {}
+    for cad in cad_files:
+        try:
+            costs[cad.object_id] = object_cost(cad.path.stat().st_size)
+        except OSError:  # unreadable: its share reports it
+            costs[cad.object_id] = object_cost(None)
+    mine = select_share(costs, share)
+    return [cad for cad in cad_files if cad.object_id in mine]
+
+
+def _remove_own_leftovers(out_dir: Path, tasks: dict[str, _Task]) -> None:
+    """Half-written shards of a killed run of this share (the shards it renders now)."""
+    for task in tasks.values():
+        for tmp in (out_dir / SHARD_FOLDERS[task.kind.name]).glob(f"{task.key}.h5.tmp-*"):
+            tmp.unlink(missing_ok=True)
+
+
 def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> RenderSummary:
     config = config or RenderConfig()
-    options = options or RenderOptions()
     rgbd = rgbd or RGBDConfig()
     start = time.perf_counter()
     cad_dir, out_dir = Path(cad_dir).resolve(), Path(out_dir)
-    _prepare(out_dir, config, rgbd)
-    cad_files = find_cad_files(cad_dir)
-    if not cad_files:
+    share = options.shard
+    work = out_dir / "work" / share.tag if share else out_dir / "work"
+    index_name = f"{SHARE_INDEX_DIR}/{share.tag}.json" if share else INDEX_NAME
+    _prepare(out_dir, config, rgbd, work, share is not None)
+    all_files = find_cad_files(cad_dir)
+    if not all_files:
         raise MeshError(f"{cad_dir}: no CAD files (obj, ply, stl, off, glb, gltf) found")
+    cad_files = _share_of(all_files, share)
+    if share:
+        log.info("share %d/%d: %d of %d objects", share.index, share.count, len(cad_files),
+                 len(all_files))
     summary = RenderSummary()
     config_json = config.to_json()
     entries, tasks = _plan(cad_files, out_dir, config, rgbd, options, summary)
+    if share:
+        _remove_own_leftovers(out_dir, tasks)
     pending = {oid for task in tasks.values() for oid in (c.object_id for c, _ in task.objects)}
     ready = {oid: e for oid, e in entries.items() if oid not in pending}
-    write_render_index(out_dir, config_json, cad_dir, ready, summary.failed)
+
+    def write_index() -> None:
+        write_render_index(out_dir, config_json, cad_dir, ready, summary.failed, index_name)
+
+    write_index()
 
     threads = max(1, (os.cpu_count() or 1) // options.workers)
     total_views = sum(t.num_views for t in tasks.values())
@@ -207,7 +260,7 @@ def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> Rend
         folder = SHARD_FOLDERS[task.kind.name]
         keep = out_dir / "exr" / cad.object_id / task.kind.name if options.keep_exr else None
         job = ObjectJob(cad.object_id, cad.rel_path, sha, out_dir / folder / f"{task.key}.h5",
-                        out_dir / "work" / f"{task.key}-{os.getpid()}", keep)
+                        work / f"{task.key}-{os.getpid()}", keep)
         per_view = 0.5 if task.kind is DEPTH else 10.0 * rgbd.samples / 16
         return render_object(job, mesh, plan, threads=threads,
                              timeout_s=options.object_timeout(task.num_views, per_view),
@@ -237,9 +290,13 @@ def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> Rend
                         (summary.cached if i else summary.rendered).append(oid)
                         ready[oid] = entries[oid]
             bar.set_description(f"objects {objects_done}/{objects_todo}")
-            write_render_index(out_dir, config_json, cad_dir, ready, summary.failed)
+            write_index()
     bar.close()
-    shutil.rmtree(out_dir / "work", ignore_errors=True)
-    write_render_index(out_dir, config_json, cad_dir, ready, summary.failed)
+    shutil.rmtree(work, ignore_errors=True)
+    write_index()
+    if share:
+        rebuild_render_index(out_dir)
+    else:  # the whole catalogue's index supersedes any shares'
+        shutil.rmtree(out_dir / SHARE_INDEX_DIR, ignore_errors=True)
     summary.seconds = time.perf_counter() - start
     return summary

@@ -1,0 +1,107 @@
+"""Scale-out: shares of a catalogue (`--shard I/N`) merge into what one job writes, with real
+Blender renders and real exports of a tiny trained network."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+from click.testing import CliRunner
+from conftest import TINY_CONFIG
+
+from rgb2cad.cli import main as cli
+from rgb2cad.pipeline.render import RenderOptions, render_cache
+from rgb2cad.pipeline.render.merge import merge_caches
+from rgb2cad.pipeline.sharding import Share, object_cost, partition, select_share
+
+
+def test_partition_is_stable_disjoint_complete_and_balanced():
+    costs = {f"obj{i:03d}": object_cost(size) for i, size in
+             enumerate([0, 50 * 2**20, 3, 10 * 2**20, 7, 0, 0, 2**20, 4, 0, 0])}
+    shares = partition(costs, 3)
+    assert shares == partition(dict(reversed(list(costs.items()))), 3)  # order-free
+    flat = [o for s in shares for o in s]
+    assert sorted(flat) == sorted(costs) and len(flat) == len(set(flat))
+    loads = sorted(sum(costs[o] for o in s) for s in shares)
+    # The 50 MB mesh (cost 6) alone fills one share; the rest split evenly around it.
+    assert loads[-1] == pytest.approx(6.0) and loads[1] - loads[0] <= 1.0
+    assert select_share(costs, Share(2, 3)) == set(shares[1])
+    assert select_share(costs, None) == set(costs)
+    assert partition({"a": 1.0}, 3) == [["a"], [], []]  # more shares than objects: some idle
+
+
+def test_share_parse_names_the_form():
+    assert Share.parse("2/4") == Share(2, 4) and Share(2, 4).tag == "2-of-4"
+    for bad in ("3/2", "0/2", "2", "a/b", "1/2/3"):
+        with pytest.raises(ValueError, match="--shard must be I/N"):
+            Share.parse(bad)
+    result = CliRunner().invoke(cli, ["render", "--shard", "5/4", "--out", "x"])
+    assert result.exit_code == 2 and "1 <= I <= N" in result.output
+
+
+def _files(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in folder.rglob("*.h5")}
+
+
+def test_render_shares_merge_to_the_full_render_byte_for_byte(tiny_cache, tmp_path):
+    """tiny_cache is one job over chair and mug; here two shares into two folders, merged,
+    and the same two shares into one folder, whose index rebuilds itself."""
+    cad_dir = tiny_cache.parent / "cad"  # the same CAD folder: index.json names it
+    quiet = {"progress": False}
+    a, b = tmp_path / "a", tmp_path / "b"
+    render_cache(cad_dir, a, TINY_CONFIG, RenderOptions(shard=Share(1, 2), **quiet))
+    first = json.loads((a / "index.json").read_text())["objects"]
+    assert len(first) == 1  # only share 1's object so far
+    render_cache(cad_dir, b, TINY_CONFIG, RenderOptions(shard=Share(2, 2), **quiet))
+    assert set(json.loads((b / "index.json").read_text())["objects"]).isdisjoint(first)
+
+    full_index = (tiny_cache / "index.json").read_text()
+    merged = tmp_path / "merged"
+    summary = merge_caches(merged, [a, b])
+    assert summary.objects == 2 and summary.copied == 2 and not summary.failed
+    assert (merged / "index.json").read_text() == full_index
+    assert _files(merged) == _files(tiny_cache)
+
+    # The second share into the first's folder: the last share to finish writes the index.
+    render_cache(cad_dir, a, TINY_CONFIG, RenderOptions(shard=Share(2, 2), **quiet))
+    assert (a / "index.json").read_text() == full_index
+    assert _files(a) == _files(tiny_cache)
+    # A merge of a folder with itself (the CLI's one-argument form) changes nothing.
+    result = CliRunner().invoke(cli, ["-q", "merge", str(a)])
+    assert result.exit_code == 0, result.output
+    assert (a / "index.json").read_text() == full_index
+
+
+def test_merge_refuses_caches_of_other_settings(tiny_cache, tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(tiny_cache, other)
+    index = json.loads((other / "index.json").read_text())
+    index["render_config"]["size"] = 32
+    (other / "index.json").write_text(json.dumps(index))
+    result = CliRunner().invoke(cli, ["-q", "merge", str(tmp_path / "m"), str(tiny_cache),
+                                      str(other)])
+    assert result.exit_code == 1 and "other settings" in result.output
+
+
+def test_export_shares_merge_to_the_full_repository_byte_for_byte(train_cache, tiny_run, repo,
+                                                                   tmp_path):
+    """`repo` is one export of chair and mug; here each share exports on its own (into
+    two files, merged, and into one file)."""
+    from rgb2cad.pipeline.export import export_repository
+
+    parts = []
+    for i in (1, 2):
+        path = tmp_path / f"share{i}.h5"
+        summary = export_repository(train_cache, tiny_run, path, progress=False,
+                                    shard=Share(i, 2))
+        assert len(summary.exported) == 1 and not summary.failed
+        parts.append(path)
+        export_repository(train_cache, tiny_run, tmp_path / "one.h5", progress=False,
+                          shard=Share(i, 2))
+    result = CliRunner().invoke(cli, ["-q", "merge", str(tmp_path / "merged.h5"), *map(str, parts)])
+    assert result.exit_code == 0, result.output
+    assert "2 objects" in result.output
+    assert (tmp_path / "merged.h5").read_bytes() == repo.read_bytes()
+    assert (tmp_path / "one.h5").read_bytes() == repo.read_bytes()
