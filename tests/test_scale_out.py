@@ -4,7 +4,9 @@ Blender renders and real exports of a tiny trained network."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -105,3 +107,53 @@ def test_export_shares_merge_to_the_full_repository_byte_for_byte(train_cache, t
     assert "2 objects" in result.output
     assert (tmp_path / "merged.h5").read_bytes() == repo.read_bytes()
     assert (tmp_path / "one.h5").read_bytes() == repo.read_bytes()
+
+
+def _torchrun(*args, timeout=300):
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone",
+               "--nproc_per_node", "2", *map(str, args)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+
+
+def _weights(run):
+    from rgb2cad.model.checkpoint import load_model
+
+    return load_model(run).net.state_dict()
+
+
+def test_torchrun_two_processes_train_as_one_with_the_global_batch(train_cache, tmp_path):
+    """2 processes (gloo) with 2 images each against 1 process with 4: the same weights after
+    every step on both ranks, the same as the single process's; stopped at step 2 and resumed
+    under torchrun with the command line, the same model as 4 steps straight."""
+    import numpy as np
+    import torch
+    from ddp_worker import main as worker_main
+
+    ddp, single = tmp_path / "ddp", tmp_path / "single"
+    _torchrun(Path(__file__).with_name("ddp_worker.py"), train_cache, ddp, 4, 2)
+    rank0 = json.loads((ddp / "weights-0.json").read_text())
+    rank1 = json.loads((ddp / "weights-1.json").read_text())
+    assert [r[0] for r in rank0] == [0, 1] and rank0 == rank1  # identical on both ranks
+    assert not list(ddp.glob("*.tmp-*"))
+
+    worker_main(str(train_cache), str(single), 4, 4)
+    alone = np.array(json.loads((single / "weights-0.json").read_text()))
+    assert np.allclose(np.array(rank0)[:, 1:], alone[:2, 1:], rtol=1e-5, atol=1e-6)
+
+    _torchrun("-m", "rgb2cad", "-q", "train", "--cache", train_cache, "--out", ddp,
+              "--resume", "--mode", "joint", "--steps", 4, "--batch", 4, "--size", 64,
+              "--workers", 0, "--device", "cpu", "--backbone", "tiny", "--descriptor-dim", 64)
+    log = [json.loads(line) for line in (ddp / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [0, 1, 2, 3]  # one log, rank 0's, resumed in place
+    alone_log = [json.loads(line) for line in (single / "log.jsonl").read_text().splitlines()]
+    assert np.allclose([r["total_loss"] for r in log], [r["total_loss"] for r in alone_log],
+                       rtol=1e-4)  # the logged loss is the global batch's
+    resumed, straight = _weights(ddp), _weights(single)
+    for name, value in straight.items():
+        # Adam divides by the root of tiny second moments: float noise grows to ~1e-6.
+        assert torch.allclose(resumed[name], value, rtol=1e-4, atol=1e-5), name

@@ -261,7 +261,8 @@ class QuadrupletDataset(torch.utils.data.Dataset):
         depth_a, K_a, pose_a = self._view(shard, a, poses[a], rng)
         depth_b, K_b, pose_b = self._view(shard, b, poses[b], rng)
         sample = {"depth_a": depth_a, "K_a": K_a, "pose_a": pose_a, "depth_b": depth_b,
-                  "K_b": K_b, "pose_b": pose_b, "size": np.float64(size)}
+                  "K_b": K_b, "pose_b": pose_b, "size": np.float64(size),
+                  "index": np.int64(index)}  # seeds the sample's own random stream in training
         if self.rgbd is not None:
             cross = colour is not None and len(near) > 0
             if colour is None:

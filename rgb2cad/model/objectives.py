@@ -35,6 +35,12 @@ def flatten_cells(x: torch.Tensor) -> torch.Tensor:
     return x.flatten(2).transpose(1, 2)
 
 
+def item_generator(generator: torch.Generator | list[torch.Generator], i: int) -> torch.Generator:
+    """Item i's random stream: its own where one is given per item (the samples of a batch
+    then draw the same however the batch is split across processes), else the batch's."""
+    return generator[i] if isinstance(generator, (list, tuple)) else generator
+
+
 def _sampled_triplets(f_anchor: torch.Tensor, f_target: torch.Tensor, matches, i: int,
                       cfg: ObjectiveConfig, generator: torch.Generator) -> torch.Tensor:
     """L_triplet of item i: anchors among its matched cells (f_anchor (N_a, D)), positives
@@ -67,7 +73,8 @@ def _sampled_triplets(f_anchor: torch.Tensor, f_target: torch.Tensor, matches, i
 
 
 def depth_pair_losses(out_a: dict, out_b: dict, batch: dict, cfg: ObjectiveConfig,
-                      generator: torch.Generator) -> dict[str, torch.Tensor]:
+                      generator: torch.Generator | list[torch.Generator],
+                      ) -> dict[str, torch.Tensor]:
     """L_triplet, L_rel_pose and the mask loss of branches A and B (means over the batch)."""
     pa, va = cell_points(batch["depth_a"], batch["K_a"])
     pb, vb = cell_points(batch["depth_b"], batch["K_b"])
@@ -81,7 +88,8 @@ def depth_pair_losses(out_a: dict, out_b: dict, batch: dict, cfg: ObjectiveConfi
         j = matches.index_b[i, ok]
         weights = prob_a[i, ok] + prob_b[i, j]
         rel.append(rel_pose_loss(matches.points_a[i, ok], matches.points_b[i, j], weights))
-        trip.append(_sampled_triplets(desc_a[i], desc_b[i], matches, i, cfg, generator))
+        trip.append(_sampled_triplets(desc_a[i], desc_b[i], matches, i, cfg,
+                                      item_generator(generator, i)))
     logits_ab = torch.cat([flatten_cells(out_a["logits"]), flatten_cells(out_b["logits"])])
     masks = torch.cat([va, vb])
     return {"triplet_loss": torch.stack(trip).mean(), "rel_pose_loss": torch.stack(rel).mean(),
@@ -89,7 +97,7 @@ def depth_pair_losses(out_a: dict, out_b: dict, batch: dict, cfg: ObjectiveConfi
 
 
 def cross_view_loss(out_d: dict, out_a: dict, batch: dict, cfg: ObjectiveConfig,
-                    generator: torch.Generator) -> torch.Tensor:
+                    generator: torch.Generator | list[torch.Generator]) -> torch.Tensor:
     """L_triplet between the photo branch and another viewpoint's depth: anchors are D's cells
     (located in 3D by C's aligned depth and its pose `pose_c`), positives and negatives are
     A's cells, A's descriptors being fixed targets. What estimation does, matching a photo
@@ -99,7 +107,8 @@ def cross_view_loss(out_d: dict, out_a: dict, batch: dict, cfg: ObjectiveConfig,
     a_from_c = batch["pose_a"] @ invert_pose(batch["pose_c"])
     matches = match_cells(pc, vc, pa, va, a_from_c, batch["size"].view(-1), cfg.match_threshold)
     desc_d, desc_a = flatten_cells(out_d["desc"]), flatten_cells(out_a["desc"]).detach()
-    return torch.stack([_sampled_triplets(desc_d[i], desc_a[i], matches, i, cfg, generator)
+    return torch.stack([_sampled_triplets(desc_d[i], desc_a[i], matches, i, cfg,
+                                          item_generator(generator, i))
                         for i in range(pc.shape[0])]).mean()
 
 
@@ -120,7 +129,10 @@ def transfer_losses(out_c: dict, out_d: dict, cfg: ObjectiveConfig,
         top.scatter_(1, prob_c.topk(k, dim=1).indices, True)
         chosen = top & (prob_c >= 0.5)
         chosen = torch.where(chosen.any(dim=1, keepdim=True), chosen, top)
-        local = local_l2_loss(desc_d[chosen], desc_c[chosen])
+        # A mean per image, then over images: every loss is a mean of per-image terms, so
+        # a batch split across processes (DDP) averages to the same gradient.
+        local = torch.stack([local_l2_loss(desc_d[i][chosen[i]], desc_c[i][chosen[i]])
+                             for i in range(desc_d.shape[0])]).mean()
     probs_c = torch.stack([1 - prob_c, prob_c], dim=-1).reshape(-1, 2)
     consistency = consistency_loss(flatten_cells(out_d["logits"]).reshape(-1, 2), probs_c)
     return {"local_l2_loss": local, "consistency_loss": consistency}

@@ -14,13 +14,15 @@ import dataclasses
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
+from rgb2cad.model import distributed
 from rgb2cad.model.backbones import WeightsError
-from rgb2cad.model.checkpoint import CHECKPOINT_NAME, save_atomic, save_model
+from rgb2cad.model.checkpoint import CHECKPOINT_NAME, MODEL_NAME, save_atomic, save_model
 from rgb2cad.model.data import DataError, QuadrupletDataset, rgbd_source
 from rgb2cad.model.encoding import encode_depth, encode_rgb
 from rgb2cad.model.network import NetworkConfig, QuadrupletNet
@@ -30,6 +32,7 @@ from rgb2cad.model.objectives import (
     depth_pair_losses,
     transfer_losses,
 )
+from rgb2cad.model.plots import plot_losses
 
 log = logging.getLogger(__name__)
 MODES = ("alternate", "joint", "baseline-a", "zdda")
@@ -120,8 +123,9 @@ def _worker_init(_: int) -> None:
 
 
 def train_step(net: QuadrupletNet, batch: dict, config: TrainConfig, phase: str,
-               generator: torch.Generator) -> dict[str, torch.Tensor]:
-    """Losses of one step (before backward). Keys end in `_loss`; `total_loss` is L_all."""
+               generator: torch.Generator | list[torch.Generator]) -> dict[str, torch.Tensor]:
+    """Losses of one step (before backward). Keys end in `_loss`; `total_loss` is L_all.
+    `generator`: one random stream for the batch, or one per image (sample_generators)."""
     l1, l2, l3, l4 = config.lambdas
     losses: dict[str, torch.Tensor] = {}
     out_a = None
@@ -156,9 +160,14 @@ def train_step(net: QuadrupletNet, batch: dict, config: TrainConfig, phase: str,
             transfer.pop("consistency_loss")
         if cross:
             keep = batch["cross"].view(-1)
+            kept = [g for g, k in zip(generator, keep.tolist(), strict=True) if k] \
+                if isinstance(generator, list) else generator
+            # A mean over the whole batch, images without a cross view adding 0: a mean of
+            # per-image terms, as every loss here (see distributed).
             transfer["cross_view_loss"] = cross_view_loss(
                 {k: v[keep] for k, v in out_d.items()}, {k: v[keep] for k, v in out_a.items()},
-                {k: v[keep] for k, v in batch.items()}, config.objective, generator)
+                {k: v[keep] for k, v in batch.items()}, config.objective, kept
+            ) * keep.float().mean()
         losses.update(transfer)
     total = 0.0
     weights = {"triplet_loss": l1, "rel_pose_loss": l2, "local_l2_loss": l3,
@@ -169,6 +178,23 @@ def train_step(net: QuadrupletNet, batch: dict, config: TrainConfig, phase: str,
             total = total + weights[name] * value
     losses["total_loss"] = total
     return losses
+
+
+def sample_generators(batch: dict, seed: int) -> list[torch.Generator]:
+    """One random stream per image of the batch, seeded by its sample index: the same
+    whichever process, batch or resumed run draws it."""
+    return [torch.Generator().manual_seed(seed * 1_000_003 + int(i)) for i in batch["index"]]
+
+
+class _Step(torch.nn.Module):
+    """train_step as a module's forward, so that DistributedDataParallel sees it."""
+
+    def __init__(self, net: QuadrupletNet, config: TrainConfig):
+        super().__init__()
+        self.net, self.config = net, config
+
+    def forward(self, batch: dict, phase: str, generators: list[torch.Generator]) -> dict:
+        return train_step(self.net, batch, self.config, phase, generators)
 
 
 def keypoints_on_object(prob: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
@@ -239,11 +265,14 @@ def _network_text(network: dict | None) -> str:
 
 def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = False,
           progress: bool = True, stop_after: int | None = None,
-          max_seconds: float | None = None) -> TrainSummary:
+          max_seconds: float | None = None,
+          on_step: Callable[[int, QuadrupletNet], None] | None = None) -> TrainSummary:
     """Train and write RUN/{config.json, log.jsonl, checkpoint.pt, model.pt, losses.png}.
     `stop_after` ends the run early at that step, as an interruption would (the checkpoint
     is written; `resume` continues it exactly); `max_seconds` ends it once that much time
-    has passed (a time budget)."""
+    has passed (a time budget); `on_step(step, net)` runs after each step's update. Under
+    torchrun, one process of a data-parallel run
+    (distributed): `config.batch` is the global batch, split across the processes."""
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
@@ -252,6 +281,12 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
         raise TrainError(f"{run_dir}: holds a run already; pass --resume to continue it or "
                          "choose another --out")
     device = resolve_device(config.device)
+    world = distributed.launched_world()
+    if config.batch % world:
+        raise TrainError(f"--batch {config.batch} (the global batch) does not split into "
+                         f"{world} processes; give a multiple of {world}")
+    context = distributed.start(device)
+    device = context.device
     torch.manual_seed(config.seed)
     try:
         net = QuadrupletNet(config.network, Path(config.weights) if config.weights else None,
@@ -265,80 +300,78 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     set_training(net, True)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     start = _resume(net, optimizer, checkpoint_path, config, device, run_dir, resume)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(config.to_json() + "\n")
+    step_module = _Step(net, config)
+    if context.active:  # gradients averaged across the processes in backward
+        step_module = torch.nn.parallel.DistributedDataParallel(
+            step_module, device_ids=[device.index] if device.type == "cuda" else None,
+            find_unused_parameters=True)  # each phase trains only some branches
     log_path = run_dir / "log.jsonl"
-    kept = _read_log(log_path, start)
-    log_path.write_text("".join(line + "\n" for line in kept))
+    if context.main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(config.to_json() + "\n")
+        kept = _read_log(log_path, start)
+        log_path.write_text("".join(line + "\n" for line in kept))
 
-    indices = list(range(start * config.batch, config.steps * config.batch))
+    subset = torch.utils.data.Subset(
+        dataset, list(range(start * config.batch, config.steps * config.batch)))
+    # Unshuffled, each process takes every world-th sample: together one global batch a step.
+    sampler = (torch.utils.data.DistributedSampler(subset, context.world, context.rank,
+                                                   shuffle=False) if context.active else None)
     loader = torch.utils.data.DataLoader(
-        torch.utils.data.Subset(dataset, indices), batch_size=config.batch, shuffle=False,
+        subset, batch_size=config.batch // context.world, shuffle=False, sampler=sampler,
         num_workers=config.workers, worker_init_fn=_worker_init,
         persistent_workers=False, drop_last=False)
-    generator = torch.Generator()
-    bar = tqdm(total=config.steps, initial=start, unit="step", disable=not progress,
-               dynamic_ncols=True)
+    bar = tqdm(total=config.steps, initial=start, unit="step",
+               disable=not progress or not context.main, dynamic_ncols=True)
     t0 = time.perf_counter()
     step = start - 1
-    with open(log_path, "a") as log_file:
+    with open(log_path, "a") if context.main else _no_file() as log_file:
         for step, batch in enumerate(loader, start=start):
             phase = config.phase(step)
-            generator.manual_seed(config.seed * 1_000_003 + step)  # resumable sampling
+            generators = sample_generators(batch, config.seed)  # resumable sampling
             batch = _to_device(batch, device)
             optimizer.zero_grad(set_to_none=True)
-            losses = train_step(net, batch, config, phase, generator)
+            losses = step_module(batch, phase, generators)
             if losses["total_loss"].requires_grad:
                 losses["total_loss"].backward()
                 optimizer.step()
-            record = {"step": step, "phase": phase, "seconds": time.perf_counter() - t0,
-                      **{k: float(v.detach()) for k, v in losses.items()}}
-            log_file.write(json.dumps(record) + "\n")
-            log_file.flush()
+            if on_step is not None:
+                on_step(step, net)
+            values = distributed.mean_across(
+                context, {k: float(v.detach()) for k, v in losses.items()})
+            if log_file is not None:
+                record = {"step": step, "phase": phase, "seconds": time.perf_counter() - t0,
+                          **values}
+                log_file.write(json.dumps(record) + "\n")
+                log_file.flush()
             bar.update(1)
-            bar.set_postfix({k.removesuffix("_loss"): f"{float(v.detach()):.3f}" for k, v in
-                             losses.items() if k.endswith("_loss")}, refresh=False)
+            bar.set_postfix({k.removesuffix("_loss"): f"{v:.3f}" for k, v in values.items()
+                             if k.endswith("_loss")}, refresh=False)
             stopping = stop_after is not None and step + 1 >= stop_after
             if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
-                log.info("time budget reached at step %d of %d", step + 1, config.steps)
                 stopping = True
-            if (step + 1) % config.checkpoint_every == 0 or step + 1 == config.steps or stopping:
+            if distributed.any_across(context, stopping) and not stopping:
+                stopping = True  # another process reached the time budget
+            if stopping and stop_after is None:
+                log.info("time budget reached at step %d of %d", step + 1, config.steps)
+            last = (step + 1) % config.checkpoint_every == 0 or step + 1 == config.steps
+            if context.main and (last or stopping):
                 save_atomic({"model": net.state_dict(), "optimizer": optimizer.state_dict(),
                              "step": step + 1, "config": config.to_json()}, checkpoint_path)
             if stopping:
                 break
     bar.close()
-    model_path = save_model(run_dir, net, "depth_net" if config.mode == "baseline-a"
-                            else "rgb_net", config.to_json())
-    plot_losses(log_path, run_dir / "losses.png")
+    model_path = run_dir / MODEL_NAME
+    if context.main:
+        model_path = save_model(run_dir, net, "depth_net" if config.mode == "baseline-a"
+                                else "rgb_net", config.to_json())
+        plot_losses(log_path, run_dir / "losses.png")
+    distributed.barrier(context)  # every process returns once the model is written
+    distributed.stop(context)
     return TrainSummary(model_path, step + 1, time.perf_counter() - t0)
 
 
-def plot_losses(log_path: Path, png_path: Path) -> None:
-    """Loss curves of log.jsonl (smoothed) as a PNG."""
-    import matplotlib
+def _no_file():
+    import contextlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    records = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line]
-    names = sorted({k for r in records for k in r if k.endswith("_loss")})
-    fig, axes = plt.subplots(len(names), 1, figsize=(7, 1.8 * len(names)), sharex=True,
-                             squeeze=False)
-    steps = np.array([r["step"] for r in records])
-    for ax, name in zip(axes[:, 0], names, strict=True):
-        # NaN where a loss is not trained (e.g. triplet in alternate's step 2): a gap, no line.
-        values = np.array([r.get(name, np.nan) for r in records], dtype=float)
-        ax.plot(steps, values, lw=0.5, alpha=0.4)
-        w = max(1, int(np.isfinite(values).sum()) // 20)
-        if np.isfinite(values).sum() >= 10:
-            smooth = np.convolve(np.nan_to_num(values), np.ones(w) / w, mode="same")
-            counts = np.convolve(np.isfinite(values).astype(float), np.ones(w) / w, mode="same")
-            ax.plot(steps, np.where(np.isfinite(values), smooth / np.maximum(counts, 1e-9),
-                                    np.nan), lw=1.5)
-        ax.set_ylabel(name.removesuffix("_loss"), fontsize=8)
-    axes[-1, 0].set_xlabel("step")
-    fig.tight_layout()
-    fig.savefig(png_path, dpi=100)
-    plt.close(fig)
+    return contextlib.nullcontext(None)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 from rgb2cad.model.checkpoint import MODEL_NAME, load_model
 from rgb2cad.model.network import NetworkConfig
-from rgb2cad.model.train import TrainConfig, plot_losses, train
+from rgb2cad.model.plots import plot_losses
+from rgb2cad.model.train import TrainConfig, train
 from rgb2cad.pipeline.datasets import write_views_dataset
 from rgb2cad.pipeline.evaluate import EvaluateConfig, evaluate
 from rgb2cad.pipeline.export import export_repository
