@@ -71,6 +71,7 @@ def render(ctx, **o) -> None:
     from rgb2cad.pipeline.meshes import MeshError
     from rgb2cad.pipeline.render import RenderConfig, RenderOptions, RGBDConfig, render_cache
     from rgb2cad.pipeline.render.builtin_objects import write_builtin_objects
+    from rgb2cad.pipeline.render.ray_tasks import RayUnavailableError
 
     progress = not ctx.obj["quiet"]
     if o["pix3d_dir"] is not None:
@@ -90,11 +91,11 @@ def render(ctx, **o) -> None:
         raise click.UsageError(str(exc)) from None
     options = RenderOptions(workers=o["workers"], timeout_s=o["timeout_s"],
                             keep_exr=o["keep_exr"], force=o["force"], progress=progress,
-                            shard=o["shard"])
+                            shard=o["shard"], ray=o["ray"], ray_cpus=o["ray_cpus"])
     cad_dir = o["cad_dir"] or write_builtin_objects(o["out_dir"] / "builtin_cad")
     try:
         summary = render_cache(cad_dir, o["out_dir"], config, options, rgbd=rgbd)
-    except (MeshError, FileNotFoundError, CacheLockedError) as exc:
+    except (MeshError, FileNotFoundError, CacheLockedError, RayUnavailableError) as exc:
         raise click.ClickException(str(exc)) from None
     rate = summary.views_rendered / summary.seconds if summary.seconds > 0 else 0.0
     click.echo(f"rendered {len(summary.rendered)}, cached {len(summary.cached)}, "

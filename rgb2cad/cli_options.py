@@ -126,6 +126,13 @@ RENDER_OPTIONS = _stack(
     click.option("--shard", callback=_share, metavar="I/N",
                  help=SHARD_HELP.format(into="cache folder (its index.json is rebuilt as each "
                                              "share finishes)")),
+    click.option("--ray", metavar="auto|ADDRESS", default=None,
+                 help="Render on Ray (pip install 'rgb2cad[ray]'): one task per object, each one "
+                      "Blender process, retried if its worker dies. auto: a local Ray runtime "
+                      "of --workers tasks; an address (e.g. ray://head:10001): a running "
+                      "cluster, whose nodes share the --out folder."),
+    click.option("--ray-cpus", type=click.IntRange(min=1), default=1, show_default=True,
+                 help="With --ray: CPUs each task declares (Blender's threads)."),
 )
 
 

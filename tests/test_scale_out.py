@@ -157,3 +157,17 @@ def test_torchrun_two_processes_train_as_one_with_the_global_batch(train_cache, 
     for name, value in straight.items():
         # Adam divides by the root of tiny second moments: float noise grows to ~1e-6.
         assert torch.allclose(resumed[name], value, rtol=1e-4, atol=1e-5), name
+
+
+def test_a_two_task_ray_render_writes_the_shards_of_a_plain_render(tiny_cache, tmp_path):
+    """`--ray auto` on this machine: a local Ray runtime of 2 tasks, one per object."""
+    pytest.importorskip("ray", reason="the ray extra is not installed (pip install '.[ray]')")
+    out = tmp_path / "ray"
+    result = CliRunner().invoke(cli, [
+        "-q", "render", "--cad-dir", str(tiny_cache.parent / "cad"), "--out", str(out),
+        "--az-step", "90", "--el-step", "45", "--size", "64", "--distances", "1.1,1.6",
+        "--ray", "auto", "--workers", "2"])
+    assert result.exit_code == 0, result.output
+    assert "rendered 2, cached 0, failed 0 objects; 48 views" in result.output
+    assert (out / "index.json").read_text() == (tiny_cache / "index.json").read_text()
+    assert _files(out) == _files(tiny_cache)

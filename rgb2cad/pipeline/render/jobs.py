@@ -16,7 +16,7 @@ import numpy as np
 
 from rgb2cad.cache.shards import DEPTH, PAIRS, RGBD, ShardKind, ShardMeta, ShardWriter
 from rgb2cad.geometry.camera import invert_pose, opencv_from_blender_camera
-from rgb2cad.pipeline.meshes import Mesh
+from rgb2cad.pipeline.meshes import Mesh, load_mesh
 from rgb2cad.pipeline.render.appearance import RGBDConfig, rgbd_plan
 from rgb2cad.pipeline.render.config import RenderConfig, view_grid
 from rgb2cad.pipeline.render.exr import read_exr_depth, read_exr_rgbd
@@ -200,3 +200,29 @@ def render_object(
         return num_views
     finally:
         shutil.rmtree(job.job_dir, ignore_errors=True)
+
+
+@dataclass(frozen=True)
+class ShardTask:
+    """One shard to render, complete and picklable: what a thread here or a Ray task on
+    another machine runs (run_shard_task)."""
+
+    job: ObjectJob
+    cad_path: Path  # absolute
+    kind: str  # DEPTH.name or RGBD.name
+    config: RenderConfig
+    rgbd: RGBDConfig
+    threads: int  # Blender's
+    timeout_s: float
+    worker_argv: tuple[str, ...] | None = None
+    exr_codec: str = "NONE"
+
+
+def run_shard_task(task: ShardTask, on_view: Callable[[], None] = lambda: None) -> int:
+    """Load the mesh, plan its views and render the shard; returns the number of views."""
+    mesh = load_mesh(task.cad_path)
+    plan = (depth_plan(task.config, mesh) if task.kind == DEPTH.name
+            else rgbd_view_plan(task.rgbd, mesh, task.job.mesh_sha256))
+    return render_object(task.job, mesh, plan, threads=task.threads, timeout_s=task.timeout_s,
+                         on_view=on_view, worker_argv=task.worker_argv,
+                         exr_codec=task.exr_codec)

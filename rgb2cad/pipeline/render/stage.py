@@ -38,16 +38,14 @@ from rgb2cad.pipeline.meshes import (
     MeshError,
     file_sha256,
     find_cad_files,
-    load_mesh,
 )
 from rgb2cad.pipeline.render.appearance import RGBDConfig
 from rgb2cad.pipeline.render.config import RenderConfig
 from rgb2cad.pipeline.render.jobs import (
     ObjectJob,
     RenderError,
-    depth_plan,
-    render_object,
-    rgbd_view_plan,
+    ShardTask,
+    run_shard_task,
 )
 from rgb2cad.pipeline.sharding import Share, object_cost, select_share
 
@@ -71,6 +69,12 @@ class RenderOptions:
     # Only this share of the catalogue (N jobs into one shared folder or N folders); the
     # other shares' jobs may write to the same cache meanwhile.
     shard: Share | None = None
+    # Ray instead of local threads: "auto" starts a local Ray runtime of `workers` tasks at
+    # a time, else the address of a running cluster; one task per shard, each one Blender
+    # process with ray_cpus CPUs (and threads), retried ray_retries times if its worker dies.
+    ray: str | None = None
+    ray_cpus: int = 1
+    ray_retries: int = 2
 
     def object_timeout(self, num_views: int, seconds_per_view: float = 0.5) -> float:
         if self.timeout_s is not None:
@@ -189,6 +193,17 @@ def _plan(cad_files: list[CadFile], out_dir: Path, config: RenderConfig, rgbd: R
     return entries, tasks
 
 
+def _local_completions(specs: list[ShardTask], workers: int, on_view):
+    """(task, views, error) as each shard finishes, `workers` Blender processes at a time."""
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_shard_task, spec, on_view): spec for spec in specs}
+        for future in as_completed(futures):
+            try:
+                yield futures[future], future.result(), None
+            except Exception as exc:  # reported per object by the caller
+                yield futures[future], 0, exc
+
+
 def _failure_reason(exc: Exception, path: Path) -> str:
     if isinstance(exc, (MeshError, WriteError)):  # their messages name the file and the fix
         return str(exc)
@@ -253,44 +268,47 @@ def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> Rend
     bar = tqdm(total=total_views, unit="view", disable=not options.progress or not tasks,
                dynamic_ncols=True, desc=f"objects 0/{objects_todo}")
 
-    def run(task: _Task) -> int:
+    def shard_task(task: _Task) -> ShardTask:
         cad, sha = task.objects[0]
-        mesh = load_mesh(cad.path)
-        plan = depth_plan(config, mesh) if task.kind is DEPTH else rgbd_view_plan(rgbd, mesh, sha)
         folder = SHARD_FOLDERS[task.kind.name]
         keep = out_dir / "exr" / cad.object_id / task.kind.name if options.keep_exr else None
         job = ObjectJob(cad.object_id, cad.rel_path, sha, out_dir / folder / f"{task.key}.h5",
                         work / f"{task.key}-{os.getpid()}", keep)
         per_view = 0.5 if task.kind is DEPTH else 10.0 * rgbd.samples / 16
-        return render_object(job, mesh, plan, threads=threads,
-                             timeout_s=options.object_timeout(task.num_views, per_view),
-                             on_view=lambda: bar.update(1), worker_argv=worker_argv,
-                             exr_codec=options.exr_codec)
+        return ShardTask(job, Path(cad.path).resolve(), task.kind.name, config, rgbd,
+                         options.ray_cpus if options.ray else threads,
+                         options.object_timeout(task.num_views, per_view),
+                         tuple(worker_argv) if worker_argv else None, options.exr_codec)
 
+    specs = {shard_task(task): task for task in tasks.values()}
+    if options.ray:
+        from rgb2cad.pipeline.render.ray_tasks import ray_completions
+
+        completions = ray_completions(list(specs), options.ray, options.workers,
+                                      options.ray_cpus, options.ray_retries, bar.update)
+    else:
+        completions = _local_completions(list(specs), options.workers, lambda: bar.update(1))
     remaining = Counter(c.object_id for task in tasks.values() for c, _ in task.objects)
     objects_done = 0
-    with ThreadPoolExecutor(max_workers=options.workers) as pool:
-        futures = {pool.submit(run, task): task for task in tasks.values()}
-        for future in as_completed(futures):
-            task = futures[future]
-            try:
-                summary.views_rendered += future.result()
-                reason = None
-            except Exception as exc:  # a bad mesh, a Blender crash or anything else: one object
-                reason = _failure_reason(exc, task.objects[0][0].path)
-                log.error("%s", reason)
-            for i, (cad, _) in enumerate(task.objects):
-                oid = cad.object_id
-                if reason is not None:
-                    summary.failed[oid] = reason
-                remaining[oid] -= 1
-                if remaining[oid] == 0:
-                    objects_done += 1
-                    if oid not in summary.failed:
-                        (summary.cached if i else summary.rendered).append(oid)
-                        ready[oid] = entries[oid]
-            bar.set_description(f"objects {objects_done}/{objects_todo}")
-            write_index()
+    for spec, views, error in completions:
+        task = specs[spec]
+        summary.views_rendered += views
+        reason = None
+        if error is not None:  # a bad mesh, a Blender crash or anything else: one object
+            reason = _failure_reason(error, task.objects[0][0].path)
+            log.error("%s", reason)
+        for i, (cad, _) in enumerate(task.objects):
+            oid = cad.object_id
+            if reason is not None:
+                summary.failed[oid] = reason
+            remaining[oid] -= 1
+            if remaining[oid] == 0:
+                objects_done += 1
+                if oid not in summary.failed:
+                    (summary.cached if i else summary.rendered).append(oid)
+                    ready[oid] = entries[oid]
+        bar.set_description(f"objects {objects_done}/{objects_todo}")
+        write_index()
     bar.close()
     shutil.rmtree(work, ignore_errors=True)
     write_index()
