@@ -1,6 +1,7 @@
 """Estimation speed: milliseconds per 640x480 photo, split into network, matching and PnP.
 
     python benchmarks/estimate.py [--objects 1 10 100] [--images 10] [--backbone ...]
+        [--catalogues 1 10 100 1000] [--identification-only]
 
 The default backbone (EfficientNet-Lite0) is loaded once; repositories of 1, 10 and 100
 objects hold 20 views x 100 keypoints of 2048-d descriptors each (their values do not change
@@ -14,6 +15,15 @@ steps: the silhouette of a 20480-face mesh against the keypoint map, for each of
 mesh (the built-in mug, 1152 faces, and the 20480-face sphere), with the pose search and
 its edge search (the default), the search without the edge search (--edge-candidates 0) and
 no search (--search-candidates 0), measured side by side.
+
+Identification (--catalogues): which object of a catalogue of 1 to 1000 synthetic objects a
+photo shows, by matching every object exactly (matching.match_object, as `estimate` does
+below CatalogueConfig.index_from objects) and by the catalogue index's shortlist followed by
+exact matching of the shortlisted objects (FAISS where installed), side by side: ms per
+photo and top-1 accuracy. The synthetic descriptors are unit vectors near a 128-dimensional
+subspace of the 2048-d space with decaying energy (the real LM-O repository holds 96 % of its
+energy in 128 directions), 500 per object (the LM-O repository's mean is about 415); a photo
+is 200 of one object's descriptors with noise of norm about --noise each.
 """
 
 from __future__ import annotations
@@ -45,12 +55,92 @@ def fake_repository(object_id: str, rng: np.random.Generator, dim: int) -> Objec
                             np.zeros((0, 3), int), 1.0, "z")
 
 
+def synthetic_catalogue(n: int, per_object: int = 500, dim: int = 2048, rank: int = 128,
+                        seed: int = 0) -> dict[str, ObjectRepository]:
+    """n objects of unit descriptors near one low-rank subspace (see the module's text)."""
+    basis = np.random.default_rng(seed).standard_normal((rank, dim)).astype(np.float32)
+    basis *= np.exp(-np.arange(rank) / 40.0).astype(np.float32)[:, None]
+    repos = {}
+    for i in range(n):
+        rng = np.random.default_rng([seed, i])
+        desc = rng.standard_normal((per_object, rank), dtype=np.float32) @ basis
+        desc += 0.05 * rng.standard_normal((per_object, dim), dtype=np.float32)
+        desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+        views = 20
+        repos[f"obj{i:04d}"] = ObjectRepository(
+            f"obj{i:04d}", desc, rng.uniform(-0.5, 0.5, (per_object, 3)),
+            np.arange(per_object) % views, rng.uniform(size=per_object),
+            np.tile(np.eye(4), (views, 1, 1)), np.eye(3), np.zeros((views, 8)),
+            np.zeros((0, 3)), np.zeros((0, 3), int), 1.0, "z")
+    return repos
+
+
+def synthetic_photo(repo: ObjectRepository, rng: np.random.Generator, noise: float,
+                    keypoints: int = 200) -> np.ndarray:
+    """(keypoints, D) unit descriptors: the object's own, each moved by noise of that norm."""
+    desc = repo.descriptors[rng.choice(len(repo.descriptors), keypoints, replace=False)]
+    desc = desc + noise / np.sqrt(desc.shape[1]) * rng.standard_normal(desc.shape,
+                                                                         dtype=np.float32)
+    return desc / np.linalg.norm(desc, axis=1, keepdims=True)
+
+
+def identification(sizes: list[int], photos: int, noise: float) -> None:
+    from rgb2cad.pipeline.estimate.config import CatalogueConfig, MatchConfig
+    from rgb2cad.pipeline.estimate.matching import match_object
+    from rgb2cad.pipeline.estimate.shortlist import CatalogueIndex
+
+    start = time.perf_counter()
+    catalogue = synthetic_catalogue(max(sizes))
+    print(f"identification: {max(sizes)} synthetic objects made in "
+          f"{time.perf_counter() - start:.0f} s; {photos} photos per row, noise {noise}")
+    match, config = MatchConfig(), CatalogueConfig(index_from=1)
+    rng = np.random.default_rng(1)
+    for n in sizes:
+        repos = dict(list(catalogue.items())[:n])
+        ids = list(repos)
+        truth = [ids[int(rng.integers(n))] for _ in range(photos)]
+        queries = [synthetic_photo(repos[t], rng, noise) for t in truth]
+        start = time.perf_counter()
+        index = CatalogueIndex.build(lambda repos=repos: iter(
+            (oid, r.descriptors) for oid, r in repos.items()), config)
+        built = time.perf_counter() - start
+        rows = {}
+        for label in ("exact", "index"):
+            right, start = 0, time.perf_counter()
+            for desc, oid in zip(queries, truth, strict=True):
+                features = _Descriptors(desc)
+                shown = repos if label == "exact" else {
+                    o: repos[o] for o in index.shortlist(desc, config)}
+                scores = {o: match_object(features, r, match).score for o, r in shown.items()}
+                right += max(scores, key=scores.get) == oid
+            rows[label] = ((time.perf_counter() - start) / photos * 1000, right / photos)
+        (te, ae), (ti, ai) = rows["exact"], rows["index"]
+        print(f"{n:5d} objects: exact {te:8.1f} ms/photo, top-1 {ae:.2f} | index "
+              f"({index.backend}, built in {built:.1f} s) {ti:7.1f} ms/photo, top-1 {ai:.2f} "
+              f"| exact/index {te / ti:5.1f}x")
+
+
+@dataclasses.dataclass
+class _Descriptors:
+    """What match_object reads of a photo's features."""
+
+    descriptors: np.ndarray
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", type=int, nargs="+", default=[1, 10, 100])
     parser.add_argument("--images", type=int, default=10)
     parser.add_argument("--backbone", default="efficientnet-lite0")
+    parser.add_argument("--catalogues", type=int, nargs="+", default=[1, 10, 100, 1000])
+    parser.add_argument("--photos", type=int, default=20, help="per identification row")
+    parser.add_argument("--noise", type=float, default=1.0)
+    parser.add_argument("--identification-only", action="store_true")
     args = parser.parse_args()
+    if args.catalogues:
+        identification(args.catalogues, args.photos, args.noise)
+    if args.identification_only:
+        return
     config = NetworkConfig(backbone=args.backbone)
     net = QuadrupletNet(config).eval()
     model = LoadedModel(net, "rgb_net", {}, path=None)

@@ -180,6 +180,9 @@ def merge(out, sources) -> None:
             if len(repositories) != len(sources) or not sources:
                 raise click.UsageError("merge OUT.h5 REPO.h5...: give repository files only")
             ids = merge_repositories(out, list(sources))
+            from rgb2cad.pipeline.estimate.shortlist import catalogue_index
+
+            catalogue_index(out)  # of a large catalogue, as export builds it
             click.echo(f"{len(ids)} objects; repository: {out}")
             return
         from rgb2cad.pipeline.render.merge import merge_caches

@@ -171,3 +171,75 @@ def test_a_two_task_ray_render_writes_the_shards_of_a_plain_render(tiny_cache, t
     assert "rendered 2, cached 0, failed 0 objects; 48 views" in result.output
     assert (out / "index.json").read_text() == (tiny_cache / "index.json").read_text()
     assert _files(out) == _files(tiny_cache)
+
+
+def _low_rank_catalogue(n, per_object=60, dim=64, rank=12, seed=0):
+    """n objects of unit descriptors near one shared subspace (as a network's are)."""
+    import numpy as np
+
+    basis = np.random.default_rng(seed).standard_normal((rank, dim))
+    catalogue = {}
+    for i in range(n):
+        rng = np.random.default_rng([seed, i])
+        desc = rng.standard_normal((per_object, rank)) @ basis
+        desc += 0.05 * rng.standard_normal(desc.shape)
+        catalogue[f"obj{i:03d}"] = (desc / np.linalg.norm(desc, axis=1, keepdims=True)
+                                    ).astype(np.float32)
+    return catalogue
+
+
+@pytest.mark.parametrize("backend", ["faiss", "numpy"])
+def test_the_catalogue_index_shortlists_the_object_a_photo_shows(backend, monkeypatch):
+    import numpy as np
+
+    from rgb2cad.pipeline.estimate import shortlist
+    from rgb2cad.pipeline.estimate.config import CatalogueConfig
+
+    if backend == "faiss":
+        pytest.importorskip("faiss", reason="the faiss extra is not installed")
+    else:
+        monkeypatch.setattr(shortlist, "_faiss", lambda: None)
+    catalogue = _low_rank_catalogue(150)
+    config = CatalogueConfig(dims=12, shortlist=5, nprobe=4)
+    index = shortlist.CatalogueIndex.build(lambda: iter(catalogue.items()), config)
+    assert index.backend == backend and len(index.owners) == 150 * 60
+    rng = np.random.default_rng(1)
+    for oid in ("obj000", "obj077", "obj149"):
+        desc = catalogue[oid][rng.choice(60, 30, replace=False)]
+        desc = desc + 0.3 / 8 * rng.standard_normal(desc.shape).astype(np.float32)
+        found = index.shortlist(desc / np.linalg.norm(desc, axis=1, keepdims=True), config)
+        assert len(found) == 5 and found[0] == oid
+
+
+def test_the_index_is_cached_beside_the_repository_and_rebuilt_when_stale(
+        train_cache, tiny_run, repo, tmp_path):
+    """Estimator.load of a catalogue at CatalogueConfig.index_from objects builds the index
+    once (REPO.h5.index/), reads it afterwards and rebuilds it after the repository changed;
+    the shortlist of every object gives the pose that exact matching gives."""
+    import numpy as np
+
+    from rgb2cad.cache.render_index import read_render_index
+    from rgb2cad.cache.shards import Shard
+    from rgb2cad.pipeline.estimate import EstimateConfig, Estimator
+    from rgb2cad.pipeline.estimate.shortlist import index_dir, load_index
+
+    path = tmp_path / "repo.h5"
+    shutil.copyfile(repo, path)
+    config = EstimateConfig().replace(catalogue__index_from=2, search__candidates=0,
+                                      edges__candidates=0, templates__candidates=0)
+    assert load_index(path, config.catalogue) is None
+    with_index = Estimator.load(tiny_run, path, config)
+    assert with_index.index is not None and (index_dir(path) / "meta.json").is_file()
+    assert load_index(path, config.catalogue).object_ids == with_index.index.object_ids
+    os.utime(path, ns=(1, 1))  # another repository at that path
+    assert load_index(path, config.catalogue) is None
+    Estimator.load(tiny_run, path, config)
+    assert load_index(path, config.catalogue) is not None
+
+    exact = Estimator.load(tiny_run, path, config.replace(catalogue__index_from=0))
+    assert exact.index is None
+    entry = read_render_index(train_cache)[0]
+    with Shard(entry.shard_path) as shard:
+        depth, K = shard.depth(5), shard.K
+    a, b = with_index.estimate(depth, K), exact.estimate(depth, K)
+    assert a.object_id == b.object_id and np.allclose(a.cam_from_obj, b.cam_from_obj)

@@ -246,6 +246,15 @@ def read_attrs(path: Path) -> dict:
         return {k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()}
 
 
+def iter_descriptors(path: Path, object_ids: list[str]):
+    """(object id, (M, D) float32 descriptors) of each object in turn, the file opened once:
+    a catalogue's descriptors without holding them all."""
+    with _open_repository(path) as f:
+        groups = _object_groups(f)
+        for oid in object_ids:
+            yield oid, groups[oid]["descriptors"][()].astype(np.float32)
+
+
 def read_repository(path: Path, object_ids: list[str] | None = None) -> dict[str, ObjectRepository]:
     """Load objects (all by default) into memory; descriptors as float32."""
     path = Path(path)

@@ -227,4 +227,15 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
             "%s: %s is merging into this repository; waiting for it", out_path, holder))
     except OSError as exc:
         raise ExportError(str(exc)) from None
+    if shard is None:  # a share's export leaves it to the merge of all shares
+        _index_catalogue(out_path)
     return summary
+
+
+def _index_catalogue(out_path: Path) -> None:
+    """The catalogue index of a repository of CatalogueConfig.index_from objects or more,
+    built now rather than at the first photo of every estimate process."""
+    from rgb2cad.pipeline.estimate.shortlist import catalogue_index
+
+    if Path(out_path).is_file():
+        catalogue_index(out_path)

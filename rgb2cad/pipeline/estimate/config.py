@@ -132,6 +132,19 @@ class LocateConfig:
 
 
 @dataclass(frozen=True)
+class CatalogueConfig:
+    """Catalogues of index_from objects or more: an inner-product index over all their
+    descriptors shortlists the `shortlist` objects most like the photo, and only those are
+    matched (pipeline.estimate.shortlist); smaller ones match every object. 0: never."""
+
+    index_from: int = 100
+    shortlist: int = 10  # at least matching.pnp_candidates
+    neighbours: int = 8  # catalogue descriptors found per photo keypoint
+    dims: int = 128  # the index's projection of the descriptors
+    nprobe: int = 8  # inverted lists searched (FAISS), of about sqrt(descriptors)
+
+
+@dataclass(frozen=True)
 class EstimateConfig:
     size: int = 256  # network input side: 16 x 16 = 256 cells, at least the 200 keypoints
     margin: float = 2.0  # crop side = margin x the box's longer side
@@ -142,6 +155,7 @@ class EstimateConfig:
     region: RegionConfig = field(default_factory=RegionConfig)
     templates: TemplateConfig = field(default_factory=TemplateConfig)
     locate: LocateConfig = field(default_factory=LocateConfig)
+    catalogue: CatalogueConfig = field(default_factory=CatalogueConfig)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=1)

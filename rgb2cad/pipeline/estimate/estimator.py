@@ -3,6 +3,7 @@ what it derives from them in memory between photos (docs/api.md)."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -22,17 +23,20 @@ from rgb2cad.pipeline.estimate.matching import match_object
 from rgb2cad.pipeline.estimate.outline import OutlineCache
 from rgb2cad.pipeline.estimate.result import PoseResult
 from rgb2cad.pipeline.estimate.scoring import presence
+from rgb2cad.pipeline.estimate.shortlist import CatalogueIndex, catalogue_index
 from rgb2cad.pipeline.estimate.solve import solve_object
 
 
 def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                    repos: dict[str, ObjectRepository], bbox: Box | None = None,
                    config: EstimateConfig = EstimateConfig(),
-                   outlines: OutlineCache | None = None) -> PoseResult:
+                   outlines: OutlineCache | None = None,
+                   index: CatalogueIndex | None = None) -> PoseResult:
     """Pose of the best-matching object of `repos` in one photo (H, W, 3) uint8 (or depth
     map (H, W), see photo_features) with intrinsics K (3, 3). Without a bbox a colour
     photo's object is located first (LocateConfig). `outlines` keeps what is derived from
-    the repositories' meshes between calls (an Estimator passes its own)."""
+    the repositories' meshes between calls (an Estimator passes its own); `index`
+    shortlists the objects of a large catalogue that are matched (shortlist)."""
     outlines = outlines or OutlineCache()
     features = photo_features(model, image, K, bbox, config)
     located = None
@@ -42,7 +46,14 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
             seconds = features.seconds
             features = photo_features(model, image, K, located, config)
             features.seconds += seconds
-    matched = [match_object(features, repo, config.matching) for repo in repos.values()]
+    candidates = repos
+    t0 = time.perf_counter()
+    if index is not None and len(repos) >= max(1, config.catalogue.index_from):
+        candidates = {oid: repos[oid] for oid in index.shortlist(features.descriptors,
+                                                                  config.catalogue)
+                      if oid in repos}
+    shortlisting = time.perf_counter() - t0
+    matched = [match_object(features, repo, config.matching) for repo in candidates.values()]
     matched.sort(key=lambda m: m.score, reverse=True)
     # PnP for the best-matching few only: a catalogue of 100 costs 100 matchings, not 100 PnPs.
     results = [solve_object(features, m, K, config, outlines)
@@ -65,7 +76,8 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     return PoseResult(
         best.object_id, ok, best.cam_from_obj, az, el, inplane, best.inliers,
         best.matches, best.fit,
-        {"network": features.seconds, "matching": sum(m.seconds for m in matched),
+        {"network": features.seconds,
+         "matching": shortlisting + sum(m.seconds for m in matched),
          "pnp": sum(r.seconds_pnp for r in results)},
         reason, runner_up, located, best.inlier_pixels, evidence=evidence)
 
@@ -88,9 +100,14 @@ class Estimator:
     """
 
     def __init__(self, model: LoadedModel, repos: dict[str, ObjectRepository],
-                 config: EstimateConfig = EstimateConfig()):
+                 config: EstimateConfig = EstimateConfig(),
+                 index: CatalogueIndex | None = None):
         self.model, self.repos, self.config = model, repos, config
         self.outlines = OutlineCache()
+        self.index = index
+        if index is None and 0 < config.catalogue.index_from <= len(repos):
+            self.index = CatalogueIndex.build(
+                lambda: ((oid, r.descriptors) for oid, r in repos.items()), config.catalogue)
 
     @classmethod
     def load(cls, run_dir: Path, repo_path: Path, config: EstimateConfig = EstimateConfig(),
@@ -107,7 +124,8 @@ class Estimator:
             raise EstimateError(
                 f"{repo_path}: exported with another model ({exported_with.get('model_path')});"
                 f" run `rgb2cad export --model {run_dir} --out {repo_path}` first")
-        return cls(model, repos, config)
+        return cls(model, repos, config,
+                   catalogue_index(repo_path, config.catalogue, object_ids))
 
     def estimate(self, image: np.ndarray, K: np.ndarray, bbox: Box | None = None,
                  object_id: str | None = None) -> PoseResult:
@@ -125,4 +143,4 @@ class Estimator:
             raise EstimateError(f"unknown object id {object_id!r}; the repository holds "
                                 f"{', '.join(sorted(self.repos)[:10])}")
         return estimate_image(self.model, image, np.asarray(K, dtype=np.float64), repos, bbox,
-                              self.config, self.outlines)
+                              self.config, self.outlines, self.index)
