@@ -190,8 +190,10 @@ def merge(out, sources) -> None:
         summary = merge_caches(out, list(sources))
     except (OSError, ValueError, CacheLockedError) as exc:
         raise click.ClickException(str(exc)) from None
+    missing = (f"; shares without an index: {', '.join(summary.missing_shares)}"
+               if summary.missing_shares else "")
     click.echo(f"{summary.objects} objects ({summary.copied} shards copied, "
-               f"{len(summary.failed)} failed in their renders); cache: {out}")
+               f"{len(summary.failed)} failed in their renders{missing}); cache: {out}")
 
 
 @main.command()

@@ -40,6 +40,9 @@ def test_share_parse_names_the_form():
             Share.parse(bad)
     result = CliRunner().invoke(cli, ["render", "--shard", "5/4", "--out", "x"])
     assert result.exit_code == 2 and "1 <= I <= N" in result.output
+    from rgb2cad.pipeline.render.merge import missing_shares
+
+    assert missing_shares([Path("index.d/1-of-3.json"), Path("index.d/3-of-3.json")]) == ["2/3"]
 
 
 def _files(folder):
@@ -66,14 +69,29 @@ def test_render_shares_merge_to_the_full_render_byte_for_byte(tiny_cache, tmp_pa
     assert (merged / "index.json").read_text() == full_index
     assert _files(merged) == _files(tiny_cache)
 
-    # The second share into the first's folder: the last share to finish writes the index.
-    render_cache(cad_dir, a, TINY_CONFIG, RenderOptions(shard=Share(2, 2), **quiet))
-    assert (a / "index.json").read_text() == full_index
-    assert _files(a) == _files(tiny_cache)
-    # A merge of a folder with itself (the CLI's one-argument form) changes nothing.
-    result = CliRunner().invoke(cli, ["-q", "merge", str(a)])
+
+
+def test_the_slurm_array_script_renders_its_shares_into_one_cache(tiny_cache, tmp_path):
+    """examples/slurm/render_export.sbatch as Slurm runs it, task by task (array 0-1):
+    both shares into one folder; the last to finish writes the full index."""
+    import subprocess
+
+    script = Path(__file__).parents[1] / "examples" / "slurm" / "render_export.sbatch"
+    cache = tmp_path / "cache"
+    for task in (0, 1):
+        env = {**os.environ, "SLURM_ARRAY_TASK_ID": str(task), "SLURM_ARRAY_TASK_COUNT": "2",
+               "RENDER_ARGS": "--az-step 90 --el-step 45 --size 64 --distances 1.1,1.6"}
+        done = subprocess.run(["bash", str(script), str(tiny_cache.parent / "cad"), str(cache)],
+                              env=env, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert sorted(p.name for p in (cache / "index.d").iterdir())[-1] == f"{task + 1}-of-2.json"
+    full_index = (tiny_cache / "index.json").read_text()
+    assert (cache / "index.json").read_text() == full_index
+    assert _files(cache) == _files(tiny_cache)
+    # The merge after the array (the CLI's one-argument form) changes nothing.
+    result = CliRunner().invoke(cli, ["-q", "merge", str(cache)])
     assert result.exit_code == 0, result.output
-    assert (a / "index.json").read_text() == full_index
+    assert (cache / "index.json").read_text() == full_index
 
 
 def test_merge_refuses_caches_of_other_settings(tiny_cache, tmp_path):

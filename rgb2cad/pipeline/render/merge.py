@@ -30,6 +30,19 @@ class CacheMergeSummary:
     objects: int = 0  # in the merged index
     copied: int = 0  # shard files copied into the output
     failed: dict[str, str] = field(default_factory=dict)  # object id -> reason (as rendered)
+    missing_shares: list[str] = field(default_factory=list)  # "3/4": no index of that share
+
+
+def missing_shares(share_indexes: list[Path]) -> list[str]:
+    """Shares "I/N" without an index among files named I-of-N.json: their jobs never
+    finished a first object, or never ran."""
+    seen: dict[int, set[int]] = {}
+    for path in share_indexes:
+        index, _, count = path.stem.partition("-of-")
+        if index.isdigit() and count.isdigit():
+            seen.setdefault(int(count), set()).add(int(index))
+    return [f"{i}/{n}" for n, have in sorted(seen.items()) for i in range(1, n + 1)
+            if i not in have]
 
 
 def cache_indexes(cache_dir: Path) -> list[tuple[Path, dict]]:
@@ -69,6 +82,11 @@ def merge_caches(out_dir: Path, sources: list[Path]) -> CacheMergeSummary:
             folders.insert(0, out_dir)
         indexes = [(folder, p, index) for folder in folders
                    for p, index in cache_indexes(folder)]
+        summary.missing_shares = missing_shares([p for _, p, _ in indexes
+                                                 if p.parent.name == SHARE_INDEX_DIR])
+        for share in summary.missing_shares:
+            log.warning("share %s has no index: its job did not run or finish; run `rgb2cad "
+                        "render --shard %s` into that folder, then merge again", share, share)
         merged = union_indexes([(p, index) for _, p, index in indexes])
         for folder, _, index in indexes:
             for oid, entry in index["objects"].items():
