@@ -8,6 +8,7 @@ import json
 import click
 
 from rgb2cad import __version__
+from rgb2cad.cli_configs import estimate_config, floats, render_settings
 from rgb2cad.cli_logging import setup_logging
 from rgb2cad.cli_options import (
     DEMO_OPTIONS,
@@ -36,27 +37,6 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     ctx.obj = {"quiet": quiet}
 
 
-def _floats(text: str, count: int | None = None, option: str = "") -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise click.BadParameter(f"expected comma-separated numbers, got {text!r}") from None
-    if count is not None and len(values) != count:
-        raise click.BadParameter(f"{option} takes {count} comma-separated numbers")
-    return values
-
-
-def _estimate_config(o: dict):
-    """The EstimateConfig of estimate's and evaluate's shared options."""
-    from rgb2cad.pipeline.estimate import EstimateConfig
-
-    return EstimateConfig().replace(
-        size=o["size"], matching__view_hypotheses=o["view_hypotheses"],
-        verify__enabled=o["verify"], search__candidates=o["search_candidates"],
-        edges__candidates=o["edge_candidates"], templates__candidates=o["template_candidates"],
-        verify__min_score=o["min_score"], locate__enabled=o.get("locate", True))
-
-
 @main.command()
 @RENDER_OPTIONS
 @click.pass_context
@@ -69,7 +49,7 @@ def render(ctx, **o) -> None:
     """
     from rgb2cad.cache.lock import CacheLockedError
     from rgb2cad.pipeline.meshes import MeshError
-    from rgb2cad.pipeline.render import RenderConfig, RenderOptions, RGBDConfig, render_cache
+    from rgb2cad.pipeline.render import render_cache
     from rgb2cad.pipeline.render.builtin_objects import write_builtin_objects
     from rgb2cad.pipeline.render.ray_tasks import RayUnavailableError
 
@@ -81,17 +61,7 @@ def render(ctx, **o) -> None:
                                     progress=progress)
         click.echo(f"{len(shards)} pairs shards in {o['out_dir'] / 'pix3d_pairs'}")
         return
-    try:
-        config = RenderConfig(az_step_deg=o["az_step"], el_step_deg=o["el_step"],
-                              size=o["size"], fov_deg=o["fov_deg"], up_axis=o["up_axis"],
-                              distance_factors=_floats(o["distances"]))
-        rgbd = RGBDConfig(views=o["rgbd_views"], size=o["size"], fov_deg=o["fov_deg"],
-                          samples=o["rgbd_samples"], seed=o["rgbd_seed"], up_axis=o["up_axis"])
-    except ValueError as exc:
-        raise click.UsageError(str(exc)) from None
-    options = RenderOptions(workers=o["workers"], timeout_s=o["timeout_s"],
-                            keep_exr=o["keep_exr"], force=o["force"], progress=progress,
-                            shard=o["shard"], ray=o["ray"], ray_cpus=o["ray_cpus"])
+    config, rgbd, options = render_settings(o, progress)
     cad_dir = o["cad_dir"] or write_builtin_objects(o["out_dir"] / "builtin_cad")
     try:
         summary = render_cache(cad_dir, o["out_dir"], config, options, rgbd=rgbd)
@@ -121,7 +91,7 @@ def train(ctx, **o) -> None:
 
     try:
         config = TrainConfig(
-            mode=o["mode"], steps=o["steps"], phases=_floats(o["phases"], 3, "--phases"),
+            mode=o["mode"], steps=o["steps"], phases=floats(o["phases"], 3, "--phases"),
             batch=o["batch"], size=o["size"], lr=o["lr"],
             weights=str(o["weights"]) if o["weights"] else None, rgbd=o["rgbd"],
             cross_view=o["cross_view"], device=o["device"], seed=o["seed"],
@@ -171,29 +141,12 @@ def merge(out, sources) -> None:
     model). The result is what one job over the whole catalogue writes.
     """
     from rgb2cad.cache.lock import CacheLockedError
+    from rgb2cad.pipeline.merge import merge_outputs
 
-    repositories = [s for s in sources if s.is_file()]
     try:
-        if repositories or out.suffix == ".h5":
-            from rgb2cad.cache.repository import merge_repositories
-
-            if len(repositories) != len(sources) or not sources:
-                raise click.UsageError("merge OUT.h5 REPO.h5...: give repository files only")
-            ids = merge_repositories(out, list(sources))
-            from rgb2cad.pipeline.estimate.shortlist import catalogue_index
-
-            catalogue_index(out)  # of a large catalogue, as export builds it
-            click.echo(f"{len(ids)} objects; repository: {out}")
-            return
-        from rgb2cad.pipeline.render.merge import merge_caches
-
-        summary = merge_caches(out, list(sources))
+        click.echo(merge_outputs(out, list(sources)))
     except (OSError, ValueError, CacheLockedError) as exc:
         raise click.ClickException(str(exc)) from None
-    missing = (f"; shares without an index: {', '.join(summary.missing_shares)}"
-               if summary.missing_shares else "")
-    click.echo(f"{summary.objects} objects ({summary.copied} shards copied, "
-               f"{len(summary.failed)} failed in their renders{missing}); cache: {out}")
 
 
 @main.command()
@@ -214,14 +167,14 @@ def estimate(ctx, **o) -> None:
     from rgb2cad.pipeline.estimate import CameraOptions, run_estimate
 
     try:
-        box = _floats(o["bbox"], 4, "--bbox") if o["bbox"] else None
+        box = floats(o["bbox"], 4, "--bbox") if o["bbox"] else None
     except click.BadParameter:
         raise click.ClickException(f"--bbox {o['bbox']!r}: expected four numbers x0,y0,x1,y1 "
                                    "in pixels") from None
     camera = CameraOptions(o["K_text"], o["camera"], o["focal_mm"], o["sensor_mm"])
     try:
         summary = run_estimate(
-            list(o["images"]), o["run_dir"], o["repo_path"], _estimate_config(o), camera, box,
+            list(o["images"]), o["run_dir"], o["repo_path"], estimate_config(o), camera, box,
             o["object_id"], o["out_path"], o["viz_dir"], o["device"],
             on_result=lambda r: click.echo(json.dumps(r.to_json())))
     except (FileNotFoundError, KeyError, ValueError, OSError) as exc:
@@ -241,7 +194,7 @@ def evaluate(ctx, **o) -> None:
     from rgb2cad.pipeline.evaluate import evaluate as run_evaluate
 
     config = EvaluateConfig(methods=tuple(o["methods"]) or METHODS, group_by=o["group_by"],
-                            modality=o["modality"], estimate=_estimate_config(o),
+                            modality=o["modality"], estimate=estimate_config(o),
                             device=o["device"], min_visib=o["min_visib"], every=o["every"],
                             workers=o["workers"])
     try:

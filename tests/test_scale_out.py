@@ -17,6 +17,8 @@ from rgb2cad.pipeline.render import RenderOptions, render_cache
 from rgb2cad.pipeline.render.merge import merge_caches
 from rgb2cad.pipeline.sharding import Share, object_cost, partition, select_share
 
+pytestmark = pytest.mark.scale_out
+
 
 def test_partition_is_stable_disjoint_complete_and_balanced():
     costs = {f"obj{i:03d}": object_cost(size) for i, size in

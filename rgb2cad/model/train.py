@@ -10,6 +10,7 @@ Modes:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -271,8 +272,8 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     `stop_after` ends the run early at that step, as an interruption would (the checkpoint
     is written; `resume` continues it exactly); `max_seconds` ends it once that much time
     has passed (a time budget); `on_step(step, net)` runs after each step's update. Under
-    torchrun, one process of a data-parallel run
-    (distributed): `config.batch` is the global batch, split across the processes."""
+    torchrun, one process of a data-parallel run (distributed): `config.batch` is the
+    global batch, split across the processes."""
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
@@ -288,44 +289,22 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     context = distributed.start(device)
     device = context.device
     torch.manual_seed(config.seed)
-    try:
-        net = QuadrupletNet(config.network, Path(config.weights) if config.weights else None,
-                            pretrained=not (resume and checkpoint_path.exists()))
-        rgbd = None if config.mode == "baseline-a" else rgbd_source(config.rgbd, cache_dir)
-        dataset = QuadrupletDataset(cache_dir, config.size, config.steps * config.batch,
-                                    config.seed, rgbd, cross_view=config.cross_view)
-    except (WeightsError, DataError, FileNotFoundError) as exc:
-        raise TrainError(str(exc)) from None
+    net, dataset = _network_and_data(cache_dir, config,
+                                     pretrained=not (resume and checkpoint_path.exists()))
     net.to(device)
     set_training(net, True)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     start = _resume(net, optimizer, checkpoint_path, config, device, run_dir, resume)
-    step_module = _Step(net, config)
-    if context.active:  # gradients averaged across the processes in backward
-        step_module = torch.nn.parallel.DistributedDataParallel(
-            step_module, device_ids=[device.index] if device.type == "cuda" else None,
-            find_unused_parameters=True)  # each phase trains only some branches
+    step_module = _step_module(net, config, context)
     log_path = run_dir / "log.jsonl"
     if context.main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.json").write_text(config.to_json() + "\n")
-        kept = _read_log(log_path, start)
-        log_path.write_text("".join(line + "\n" for line in kept))
-
-    subset = torch.utils.data.Subset(
-        dataset, list(range(start * config.batch, config.steps * config.batch)))
-    # Unshuffled, each process takes every world-th sample: together one global batch a step.
-    sampler = (torch.utils.data.DistributedSampler(subset, context.world, context.rank,
-                                                   shuffle=False) if context.active else None)
-    loader = torch.utils.data.DataLoader(
-        subset, batch_size=config.batch // context.world, shuffle=False, sampler=sampler,
-        num_workers=config.workers, worker_init_fn=_worker_init,
-        persistent_workers=False, drop_last=False)
+        _start_files(run_dir, config, start)
+    loader = _loader(dataset, config, start, context)
     bar = tqdm(total=config.steps, initial=start, unit="step",
                disable=not progress or not context.main, dynamic_ncols=True)
     t0 = time.perf_counter()
     step = start - 1
-    with open(log_path, "a") if context.main else _no_file() as log_file:
+    with open(log_path, "a") if context.main else contextlib.nullcontext() as log_file:
         for step, batch in enumerate(loader, start=start):
             phase = config.phase(step)
             generators = sample_generators(batch, config.seed)  # resumable sampling
@@ -339,21 +318,14 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
                 on_step(step, net)
             values = distributed.mean_across(
                 context, {k: float(v.detach()) for k, v in losses.items()})
-            if log_file is not None:
-                record = {"step": step, "phase": phase, "seconds": time.perf_counter() - t0,
-                          **values}
-                log_file.write(json.dumps(record) + "\n")
-                log_file.flush()
-            bar.update(1)
-            bar.set_postfix({k.removesuffix("_loss"): f"{v:.3f}" for k, v in values.items()
-                             if k.endswith("_loss")}, refresh=False)
+            _report(log_file, bar, {"step": step, "phase": phase,
+                                    "seconds": time.perf_counter() - t0, **values})
             stopping = stop_after is not None and step + 1 >= stop_after
             if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
-                stopping = True
-            if distributed.any_across(context, stopping) and not stopping:
-                stopping = True  # another process reached the time budget
-            if stopping and stop_after is None:
                 log.info("time budget reached at step %d of %d", step + 1, config.steps)
+                stopping = True
+            # Every process stops at the step where any reached the time budget.
+            stopping = distributed.any_across(context, stopping)
             last = (step + 1) % config.checkpoint_every == 0 or step + 1 == config.steps
             if context.main and (last or stopping):
                 save_atomic({"model": net.state_dict(), "optimizer": optimizer.state_dict(),
@@ -371,7 +343,58 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     return TrainSummary(model_path, step + 1, time.perf_counter() - t0)
 
 
-def _no_file():
-    import contextlib
+def _start_files(run_dir: Path, config: TrainConfig, start: int) -> None:
+    """config.json written, log.jsonl cut to the steps before `start` (a resumed run
+    rewrites the rest)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(config.to_json() + "\n")
+    log_path = run_dir / "log.jsonl"
+    log_path.write_text("".join(line + "\n" for line in _read_log(log_path, start)))
 
-    return contextlib.nullcontext(None)
+
+def _network_and_data(cache_dir: Path, config: TrainConfig, pretrained: bool):
+    try:
+        net = QuadrupletNet(config.network, Path(config.weights) if config.weights else None,
+                            pretrained=pretrained)
+        rgbd = None if config.mode == "baseline-a" else rgbd_source(config.rgbd, cache_dir)
+        dataset = QuadrupletDataset(cache_dir, config.size, config.steps * config.batch,
+                                    config.seed, rgbd, cross_view=config.cross_view)
+    except (WeightsError, DataError, FileNotFoundError) as exc:
+        raise TrainError(str(exc)) from None
+    return net, dataset
+
+
+def _step_module(net: QuadrupletNet, config: TrainConfig, context) -> torch.nn.Module:
+    """train_step as a module; under torchrun wrapped in DistributedDataParallel, which
+    averages the gradients across the processes in backward."""
+    module = _Step(net, config)
+    if not context.active:
+        return module
+    device = context.device
+    return torch.nn.parallel.DistributedDataParallel(
+        module, device_ids=[device.index] if device.type == "cuda" else None,
+        find_unused_parameters=True)  # each phase trains only some branches
+
+
+def _loader(dataset, config: TrainConfig, start: int, context):
+    """Batches of the steps from `start` on; under torchrun this process's share of each
+    global batch (unshuffled, every world-th sample: together one global batch a step)."""
+    subset = torch.utils.data.Subset(
+        dataset, list(range(start * config.batch, config.steps * config.batch)))
+    sampler = (torch.utils.data.DistributedSampler(subset, context.world, context.rank,
+                                                   shuffle=False) if context.active else None)
+    return torch.utils.data.DataLoader(
+        subset, batch_size=config.batch // context.world, shuffle=False, sampler=sampler,
+        num_workers=config.workers, worker_init_fn=_worker_init,
+        persistent_workers=False, drop_last=False)
+
+
+def _report(log_file, bar, record: dict) -> None:
+    """One step's line in log.jsonl (rank 0: log_file not None) and the progress bar."""
+    if log_file is not None:
+        log_file.write(json.dumps(record) + "\n")
+        log_file.flush()
+    bar.update(1)
+    bar.set_postfix({k.removesuffix("_loss"): f"{v:.3f}" for k, v in record.items()
+                     if k.endswith("_loss")}, refresh=False)
+

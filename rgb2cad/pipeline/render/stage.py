@@ -193,6 +193,21 @@ def _plan(cad_files: list[CadFile], out_dir: Path, config: RenderConfig, rgbd: R
     return entries, tasks
 
 
+def _shard_task(task: _Task, out_dir: Path, work: Path, config: RenderConfig, rgbd: RGBDConfig,
+                options: RenderOptions, threads: int, worker_argv) -> ShardTask:
+    """The complete, picklable job of one shard (see ShardTask)."""
+    cad, sha = task.objects[0]
+    folder = SHARD_FOLDERS[task.kind.name]
+    keep = out_dir / "exr" / cad.object_id / task.kind.name if options.keep_exr else None
+    job = ObjectJob(cad.object_id, cad.rel_path, sha, out_dir / folder / f"{task.key}.h5",
+                    work / f"{task.key}-{os.getpid()}", keep)
+    per_view = 0.5 if task.kind is DEPTH else 10.0 * rgbd.samples / 16
+    return ShardTask(job, Path(cad.path).resolve(), task.kind.name, config, rgbd,
+                     options.ray_cpus if options.ray else threads,
+                     options.object_timeout(task.num_views, per_view),
+                     tuple(worker_argv) if worker_argv else None, options.exr_codec)
+
+
 def _local_completions(specs: list[ShardTask], workers: int, on_view):
     """(task, views, error) as each shard finishes, `workers` Blender processes at a time."""
     with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -268,19 +283,8 @@ def _render_locked(cad_dir, out_dir, config, options, worker_argv, rgbd) -> Rend
     bar = tqdm(total=total_views, unit="view", disable=not options.progress or not tasks,
                dynamic_ncols=True, desc=f"objects 0/{objects_todo}")
 
-    def shard_task(task: _Task) -> ShardTask:
-        cad, sha = task.objects[0]
-        folder = SHARD_FOLDERS[task.kind.name]
-        keep = out_dir / "exr" / cad.object_id / task.kind.name if options.keep_exr else None
-        job = ObjectJob(cad.object_id, cad.rel_path, sha, out_dir / folder / f"{task.key}.h5",
-                        work / f"{task.key}-{os.getpid()}", keep)
-        per_view = 0.5 if task.kind is DEPTH else 10.0 * rgbd.samples / 16
-        return ShardTask(job, Path(cad.path).resolve(), task.kind.name, config, rgbd,
-                         options.ray_cpus if options.ray else threads,
-                         options.object_timeout(task.num_views, per_view),
-                         tuple(worker_argv) if worker_argv else None, options.exr_codec)
-
-    specs = {shard_task(task): task for task in tasks.values()}
+    specs = {_shard_task(task, out_dir, work, config, rgbd, options, threads, worker_argv): task
+             for task in tasks.values()}
     if options.ray:
         from rgb2cad.pipeline.render.ray_tasks import ray_completions
 
