@@ -200,9 +200,10 @@ def test_batch_estimate_killed_then_rerun_skips_the_finished_images(train_cache,
                                                                     tmp_path):
     photos = _photos(train_cache, tmp_path, 6)
     out = tmp_path / "results.json"
-    # Without edge templates: quicker, and the batch's bookkeeping is what is tested.
+    # Without edge templates and the edge search: quicker, and the batch's bookkeeping is
+    # what is tested.
     args = ("estimate", *photos, "--repo", repo, "--model", tiny_run, "--K", "80,80,31.5,31.5",
-            "--size", "128", "--template-candidates", 0, "--out", out)
+            "--size", "128", "--template-candidates", 0, "--edge-candidates", 0, "--out", out)
     journal = out.with_name(out.name + ".partial.jsonl")
 
     def two_done() -> bool:

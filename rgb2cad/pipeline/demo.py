@@ -21,6 +21,7 @@ from rgb2cad.model.network import NetworkConfig
 from rgb2cad.model.plots import plot_losses
 from rgb2cad.model.train import TrainConfig, train
 from rgb2cad.pipeline.datasets import write_views_dataset
+from rgb2cad.pipeline.estimate import EstimateConfig
 from rgb2cad.pipeline.evaluate import EvaluateConfig, evaluate
 from rgb2cad.pipeline.export import export_repository
 from rgb2cad.pipeline.render import RenderConfig, RenderOptions, RGBDConfig, render_cache
@@ -46,6 +47,7 @@ class DemoConfig:
     # Kept for export, evaluation (about 1.4 s an image: the edge search and templates) and
     # the report; measured 124-172 s for the 108 held-out views at 1 s an image, and a margin.
     reserve_s: float = 250.0
+    estimate: EstimateConfig = dataclasses.field(default_factory=EstimateConfig)
 
 
 def _step_seconds(cache: Path, work: Path, train_config) -> float:
@@ -142,7 +144,8 @@ def run_demo(out_dir: Path, config: DemoConfig = DemoConfig(), progress: bool = 
     report.mkdir(parents=True, exist_ok=True)
     plot_losses(run / "log.jsonl", report / "losses.png")
     result = evaluate(f"views:{views}", run, repo_path, out_dir / "evaluation",
-                      EvaluateConfig(report_title="rgb2cad demo: held-out views"), report,
+                      EvaluateConfig(report_title="rgb2cad demo: held-out views",
+                                     estimate=config.estimate), report,
                       progress, extra_images={"training losses": "losses.png"})
     echo("[5/5] the report is written")
     echo(result.markdown)
