@@ -49,9 +49,9 @@ def render(ctx, **o) -> None:
     """
     from rgb2cad.cache.lock import CacheLockedError
     from rgb2cad.pipeline.meshes import MeshError
+    from rgb2cad.pipeline.ray_runtime import RayUnavailableError
     from rgb2cad.pipeline.render import render_cache
     from rgb2cad.pipeline.render.builtin_objects import write_builtin_objects
-    from rgb2cad.pipeline.render.ray_tasks import RayUnavailableError
 
     progress = not ctx.obj["quiet"]
     if o["pix3d_dir"] is not None:
@@ -116,13 +116,22 @@ def export(ctx, **o) -> None:
     of 20 rendered views, their descriptors and 3D points. Resumable per object; exit code 1
     if any object failed."""
     from rgb2cad.pipeline.export import ExportConfig, ExportError, export_repository
+    from rgb2cad.pipeline.ray_export import export_on_ray
+    from rgb2cad.pipeline.ray_runtime import RayUnavailableError
 
+    if o["ray"] and o["shard"]:
+        raise click.UsageError("--ray runs every share itself; give --ray or --shard")
+    args = (o["cache_dir"], o["run_dir"], o["out_path"])
+    config, objects, quiet = (ExportConfig(views=o["views"], keypoints=o["keypoints"]),
+                              list(o["objects"]) or None, ctx.obj["quiet"])
     try:
-        summary = export_repository(
-            o["cache_dir"], o["run_dir"], o["out_path"], list(o["objects"]) or None,
-            ExportConfig(views=o["views"], keypoints=o["keypoints"]), o["force"],
-            progress=not ctx.obj["quiet"], device=o["device"], shard=o["shard"])
-    except (ExportError, FileNotFoundError, ValueError) as exc:
+        if o["ray"]:
+            summary = export_on_ray(*args, o["ray"], o["workers"], objects, config, o["force"],
+                                    o["device"], o["ray_cpus"], progress=not quiet)
+        else:
+            summary = export_repository(*args, objects, config, o["force"], progress=not quiet,
+                                        device=o["device"], shard=o["shard"])
+    except (ExportError, FileNotFoundError, ValueError, RayUnavailableError) as exc:
         raise click.ClickException(str(exc)) from None
     click.echo(f"exported {len(summary.exported)}, already there {len(summary.skipped)}, "
                f"failed {len(summary.failed)} objects; repository: {o['out_path']}")

@@ -199,6 +199,15 @@ EXPORT_OPTIONS = _stack(
     click.option("--shard", callback=_share, metavar="I/N",
                  help=SHARD_HELP.format(into="repository (each object a part of its own, merged "
                                              "under a lock)")),
+    click.option("--ray", metavar="auto|ADDRESS", default=None,
+                 help="Export on Ray (pip install 'rgb2cad[ray]'): --workers tasks, each one "
+                      "share of the objects into this repository, retried if its worker dies. "
+                      "auto: a local Ray runtime; an address: a running cluster, whose nodes "
+                      "share --out."),
+    click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
+                 help="With --ray: tasks (shares) at once."),
+    click.option("--ray-cpus", type=click.IntRange(min=1), default=1, show_default=True,
+                 help="With --ray: CPUs each task declares (torch's threads)."),
 )
 
 

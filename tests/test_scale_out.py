@@ -263,3 +263,16 @@ def test_the_index_is_cached_beside_the_repository_and_rebuilt_when_stale(
         depth, K = shard.depth(5), shard.K
     a, b = with_index.estimate(depth, K), exact.estimate(depth, K)
     assert a.object_id == b.object_id and np.allclose(a.cam_from_obj, b.cam_from_obj)
+
+
+def test_a_two_task_ray_export_writes_the_repository_of_a_plain_export(train_cache, tiny_run,
+                                                                       repo, tmp_path):
+    """`export --ray auto --workers 2`: one task per share, into one repository."""
+    pytest.importorskip("ray", reason="the ray extra is not installed (pip install '.[ray]')")
+    out = tmp_path / "ray.h5"
+    result = CliRunner().invoke(cli, ["-q", "export", "--cache", str(train_cache), "--model",
+                                      str(tiny_run), "--out", str(out), "--ray", "auto",
+                                      "--workers", "2"])
+    assert result.exit_code == 0, result.output
+    assert "exported 2, already there 0, failed 0 objects" in result.output
+    assert out.read_bytes() == repo.read_bytes()

@@ -10,6 +10,7 @@ import dataclasses
 import json
 import logging
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -132,6 +133,23 @@ def _outline_mesh(cad_dir: Path, entry: CacheEntry, max_faces: int):
     return vertices[used], inverse.reshape(-1, 3)
 
 
+def _export_object(model: LoadedModel, entry: CacheEntry, cad_dir: Path, config: ExportConfig,
+                   out_path: Path, file_attrs: dict) -> None:
+    """One object's repository, written as a part of the repository at out_path."""
+    with Shard(entry.shard_path) as shard:
+        poses = shard.array("cam_from_obj")
+        views = pick_views(poses, shard.array("distance"), config.views)
+        depths = np.stack([shard.depth(int(v)) for v in views])
+        K, size = shard.K, object_size(shard)
+        up_axis = shard.config.get("up_axis", "z")
+    desc, xyz, view, score, global_ = describe_depth_views(
+        model, depths, K, poses[views], config.keypoints)
+    verts, faces = _outline_mesh(cad_dir, entry, config.outline_faces)
+    write_object(out_path, ObjectRepository(entry.object_id, desc, xyz, view, score,
+                                            poses[views], K, global_, verts, faces, size,
+                                            up_axis), file_attrs)
+
+
 def _mesh_cost(cad_dir: Path, entry: CacheEntry) -> float:
     try:
         return object_cost((cad_dir / entry.mesh_path).stat().st_size)
@@ -154,12 +172,14 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
                       object_ids: list[str] | None = None,
                       config: ExportConfig = ExportConfig(), force: bool = False,
                       progress: bool = True, device: str = "cpu",
-                      shard: Share | None = None) -> ExportSummary:
+                      shard: Share | None = None,
+                      on_object: Callable[[str], None] | None = None) -> ExportSummary:
     """Write (or complete) the repository at out_path with the model of run_dir, from the
     render cache at cache_dir; one object's failure never loses the others. With `shard`,
     only that share of the objects (by id and mesh size, the split of `render --shard`):
     N jobs export into one repository (each object a part of its own, merged under a lock)
-    or into N, merged with `rgb2cad merge`."""
+    or into N, merged with `rgb2cad merge`. `on_object(id)` as each object ends, done or
+    failed (progress where the bar is elsewhere: export on Ray)."""
     from tqdm import tqdm
 
     model = load_model(run_dir, device)
@@ -202,18 +222,7 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
     for oid in tqdm(todo, unit="object", disable=not progress, dynamic_ncols=True):
         entry = entries[oid]
         try:
-            with Shard(entry.shard_path) as shard:
-                poses = shard.array("cam_from_obj")
-                views = pick_views(poses, shard.array("distance"), config.views)
-                depths = np.stack([shard.depth(int(v)) for v in views])
-                K, size = shard.K, object_size(shard)
-                up_axis = shard.config.get("up_axis", "z")
-            desc, xyz, view, score, global_ = describe_depth_views(
-                model, depths, K, poses[views], config.keypoints)
-            verts, faces = _outline_mesh(cad_dir, entry, config.outline_faces)
-            write_object(out_path, ObjectRepository(oid, desc, xyz, view, score, poses[views],
-                                                    K, global_, verts, faces, size, up_axis),
-                         file_attrs)
+            _export_object(model, entry, cad_dir, config, out_path, file_attrs)
             summary.exported.append(oid)
         except (OSError, ValueError) as exc:  # a full disk, a damaged or foreign shard: the
             # message names the file
@@ -222,17 +231,19 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
         except Exception as exc:  # one object's failure never loses the rest of the batch
             summary.failed[oid] = f"{entry.shard_path}: {type(exc).__name__}: {exc}"
             log.error("%s: %s", oid, summary.failed[oid])
+        if on_object is not None:
+            on_object(oid)
     try:
         merge_parts(out_path, lambda holder: log.warning(
             "%s: %s is merging into this repository; waiting for it", out_path, holder))
     except OSError as exc:
         raise ExportError(str(exc)) from None
     if shard is None:  # a share's export leaves it to the merge of all shares
-        _index_catalogue(out_path)
+        index_catalogue(out_path)
     return summary
 
 
-def _index_catalogue(out_path: Path) -> None:
+def index_catalogue(out_path: Path) -> None:
     """The catalogue index of a repository of CatalogueConfig.index_from objects or more,
     built now rather than at the first photo of every estimate process."""
     from rgb2cad.pipeline.estimate.shortlist import catalogue_index
