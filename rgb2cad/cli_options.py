@@ -27,6 +27,18 @@ SHARD_HELP = ("Only share I of N of the catalogue (1 <= I <= N), balanced by mes
               "one shared {into} or N, then `rgb2cad merge` (docs/scaling.md).")
 
 
+def _ray_options(verb: str, tasks: str, threads: str) -> tuple:
+    """--ray and --ray-cpus of a stage that runs on Ray."""
+    return (
+        click.option("--ray", metavar="auto|ADDRESS", default=None,
+                     help=f"{verb} on Ray (pip install 'rgb2cad[ray]'): {tasks}, retried if its "
+                          "worker dies. auto: a local Ray runtime of --workers tasks; an address "
+                          "(e.g. ray://head:10001): a running cluster, whose nodes share --out."),
+        click.option("--ray-cpus", type=click.IntRange(min=1), default=1, show_default=True,
+                     help=f"With --ray: CPUs each task declares ({threads} threads)."),
+    )
+
+
 def _stack(*options):
     """One decorator applying click options in the order written (the first on top)."""
     def apply(command):
@@ -126,13 +138,7 @@ RENDER_OPTIONS = _stack(
     click.option("--shard", callback=_share, metavar="I/N",
                  help=SHARD_HELP.format(into="cache folder (its index.json is rebuilt as each "
                                              "share finishes)")),
-    click.option("--ray", metavar="auto|ADDRESS", default=None,
-                 help="Render on Ray (pip install 'rgb2cad[ray]'): one task per object, each one "
-                      "Blender process, retried if its worker dies. auto: a local Ray runtime "
-                      "of --workers tasks; an address (e.g. ray://head:10001): a running "
-                      "cluster, whose nodes share the --out folder."),
-    click.option("--ray-cpus", type=click.IntRange(min=1), default=1, show_default=True,
-                 help="With --ray: CPUs each task declares (Blender's threads)."),
+    *_ray_options("Render", "one task per object, each one Blender process", "Blender's"),
 )
 
 
@@ -199,15 +205,10 @@ EXPORT_OPTIONS = _stack(
     click.option("--shard", callback=_share, metavar="I/N",
                  help=SHARD_HELP.format(into="repository (each object a part of its own, merged "
                                              "under a lock)")),
-    click.option("--ray", metavar="auto|ADDRESS", default=None,
-                 help="Export on Ray (pip install 'rgb2cad[ray]'): --workers tasks, each one "
-                      "share of the objects into this repository, retried if its worker dies. "
-                      "auto: a local Ray runtime; an address: a running cluster, whose nodes "
-                      "share --out."),
+    *_ray_options("Export", "--workers tasks, each one share of the objects into this "
+                  "repository", "torch's"),
     click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
                  help="With --ray: tasks (shares) at once."),
-    click.option("--ray-cpus", type=click.IntRange(min=1), default=1, show_default=True,
-                 help="With --ray: CPUs each task declares (torch's threads)."),
 )
 
 
