@@ -205,11 +205,11 @@ def evaluate(ctx, **o) -> None:
     config = EvaluateConfig(methods=tuple(o["methods"]) or METHODS, group_by=o["group_by"],
                             modality=o["modality"], estimate=estimate_config(o),
                             device=o["device"], min_visib=o["min_visib"], every=o["every"],
-                            workers=o["workers"])
+                            workers=o["workers"], ray=o["ray"], ray_cpus=o["ray_cpus"])
     try:
         summary = run_evaluate(o["dataset_spec"], o["run_dir"], o["repo_path"], o["out_dir"],
                                config, o["report_dir"], progress=not ctx.obj["quiet"])
-    except (FileNotFoundError, ValueError, OSError) as exc:
+    except (FileNotFoundError, ValueError, OSError, RuntimeError) as exc:  # Ray's too
         raise click.ClickException(str(exc)) from None
     click.echo(summary.markdown, nl=False)
     if summary.report is not None:

@@ -277,7 +277,10 @@ EVALUATE_OPTIONS = _stack(
     click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
                  help="Every n-th image of the data set only (a quicker, smaller sample)."),
     click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-                 help="Processes sharing the images (each with cores / workers threads)."),
+                 help="Processes sharing the images (each with cores / workers threads), or "
+                      "with --ray Ray actors."),
+    *_ray_options("Evaluate", "--workers actors, each with one model, sharing the images",
+                  "torch's"),
     click.option("--size", type=click.IntRange(min=32), default=256, show_default=True),
     HYPOTHESIS_OPTIONS,
     click.option("--device", default="cpu", show_default=True),

@@ -276,3 +276,26 @@ def test_a_two_task_ray_export_writes_the_repository_of_a_plain_export(train_cac
     assert result.exit_code == 0, result.output
     assert "exported 2, already there 0, failed 0 objects" in result.output
     assert out.read_bytes() == repo.read_bytes()
+
+
+def test_evaluation_on_two_ray_actors_matches_one_process(train_cache, tiny_run, repo,
+                                                          tmp_path):
+    """`evaluate --ray auto --workers 2`: two Ray actors, each with the model, share the
+    images and give the poses of one process, in the data set's order."""
+    pytest.importorskip("ray", reason="the ray extra is not installed (pip install '.[ray]')")
+    import numpy as np
+
+    from rgb2cad.cache.repository import read_repository
+    from rgb2cad.model.checkpoint import load_model
+    from rgb2cad.pipeline.datasets import load_views, write_views_dataset
+    from rgb2cad.pipeline.evaluate import run_evaluation
+
+    views = load_views(write_views_dataset(train_cache, tmp_path / "views"))[:8]
+    repos, model = read_repository(repo), load_model(tiny_run)
+    one = run_evaluation(views, repos, model, ("template",), progress=False)
+    two = run_evaluation(views, repos, model, ("template",), progress=False, workers=2,
+                         ray="auto")
+    assert len(two["template"]) == len(one["template"]) == len(views)
+    for a, b in zip(one["template"], two["template"], strict=True):
+        assert a.instance.image == b.instance.image
+        np.testing.assert_allclose(a.cam_from_obj, b.cam_from_obj)

@@ -110,13 +110,17 @@ def _evaluate_group(group: list[Instance], estimator: Estimator, methods: tuple[
 _WORKER: dict = {}
 
 
-def _start_worker(model_path, device, repos, config, threads: int) -> None:
+def _start_worker(model_path, device, repos, config, threads: int,
+                  own_process: bool = True) -> None:
+    """A worker's Estimator; a process of our own pool dies with its parent (a Ray actor's
+    life is Ray's)."""
     import torch
 
     from rgb2cad.model.checkpoint import load_model
     from rgb2cad.processes import die_with_parent
 
-    die_with_parent()
+    if own_process:
+        die_with_parent()
     torch.set_num_threads(threads)
     model = None if model_path is None else load_model(model_path, device)
     _WORKER["estimator"] = Estimator(model, repos, config)
@@ -131,11 +135,13 @@ def run_evaluation(instances: list[Instance], repos: dict[str, ObjectRepository]
                    model: LoadedModel | None, methods: tuple[str, ...],
                    config: EstimateConfig = EstimateConfig(), progress: bool = True,
                    seed: int = 0, modality: str = "rgb",
-                   workers: int = 1) -> dict[str, list[InstanceResult]]:
+                   workers: int = 1, ray: str | None = None,
+                   ray_cpus: int = 1) -> dict[str, list[InstanceResult]]:
     """Results per method for every instance whose object is in `repos`; an unreadable image
     is reported and skipped. modality "depth" runs the depth branch on the data set's depth
     images: the depth-to-depth upper bound of the RGB transfer. workers > 1 shares the
-    images among that many processes (each with cores / workers threads)."""
+    images among that many processes (each with cores / workers threads), or with `ray`
+    (auto or an address) among that many Ray actors of ray_cpus CPUs (ray_eval)."""
     from tqdm import tqdm
 
     missing = sorted({i.object_id for i in instances} - set(repos))
@@ -146,7 +152,16 @@ def run_evaluation(instances: list[Instance], repos: dict[str, ObjectRepository]
     bar = tqdm(total=sum(map(len, groups)), unit="instance", disable=not progress,
                dynamic_ncols=True)
     found: list[list[InstanceResult]] = [[] for _ in groups]
-    if workers <= 1 or len(groups) < 2:
+    if ray:
+        from rgb2cad.pipeline.evaluate.ray_eval import ray_groups
+
+        device = "cpu" if model is None else str(next(model.net.parameters()).device)
+        init = (None if model is None else model.path, device, repos, config, ray_cpus)
+        for k, rows in ray_groups(groups, _start_worker, _worker_group, init, methods,
+                                  modality, seed, ray, workers, ray_cpus):
+            found[k] = rows
+            bar.update(len(groups[k]))
+    elif workers <= 1 or len(groups) < 2:
         estimator, rng = Estimator(model, repos, config), np.random.default_rng(seed)
         for k, group in enumerate(groups):
             found[k] = _evaluate_group(group, estimator, methods, modality, rng)

@@ -26,7 +26,9 @@ class EvaluateConfig:
     seed: int = 0  # of the random baseline
     min_visib: float = 0.0  # instances at least this visible (BOP's visib_fract)
     every: int = 1  # every n-th image of the data set
-    workers: int = 1  # processes sharing the images
+    workers: int = 1  # processes (or with `ray`, Ray actors) sharing the images
+    ray: str | None = None  # "auto" or a Ray cluster's address: the workers are Ray actors
+    ray_cpus: int = 1  # CPUs each Ray actor declares (torch's threads)
     report_title: str = "rgb2cad evaluation"
 
 
@@ -56,7 +58,8 @@ def evaluate(dataset_spec: str, run_dir: Path, repo_path: Path, out_dir: Path,
     repos = read_repository(repo_path)
     results = run_evaluation(instances, repos, model, config.methods, config.estimate,
                              progress=progress, seed=config.seed, modality=config.modality,
-                             workers=config.workers)
+                             workers=config.workers, ray=config.ray,
+                             ray_cpus=config.ray_cpus)
     summary = tables(results, config.group_by)
     out_dir = Path(out_dir)
     write_outputs(out_dir, results, summary)
