@@ -31,7 +31,7 @@ from rgb2cad.geometry.camera import backproject_pixels
 from rgb2cad.model.checkpoint import LoadedModel, load_model, model_sha256
 from rgb2cad.model.data import object_size
 from rgb2cad.model.encoding import encode_depth
-from rgb2cad.pipeline.sharding import Share, object_cost, select_share
+from rgb2cad.pipeline.sharding import Share, file_cost, select_share
 
 log = logging.getLogger(__name__)
 
@@ -150,13 +150,6 @@ def _export_object(model: LoadedModel, entry: CacheEntry, cad_dir: Path, config:
                                             up_axis), file_attrs)
 
 
-def _mesh_cost(cad_dir: Path, entry: CacheEntry) -> float:
-    try:
-        return object_cost((cad_dir / entry.mesh_path).stat().st_size)
-    except OSError:  # the CAD folder is not here: every object costs the same
-        return object_cost(None)
-
-
 @dataclass
 class ExportSummary:
     exported: list[str] = field(default_factory=list)  # object ids written now
@@ -205,7 +198,8 @@ def export_repository(cache_dir: Path, run_dir: Path, out_path: Path,
     summary = ExportSummary()
     wanted = object_ids or sorted(entries)
     if shard is not None:
-        mine = select_share({o: _mesh_cost(cad_dir, entries[o]) for o in entries}, shard)
+        mine = select_share({o: file_cost(cad_dir / e.mesh_path) for o, e in entries.items()},
+                            shard)
         wanted = [o for o in wanted if o in mine or o not in entries]
     for oid in wanted:
         if oid not in entries:

@@ -14,12 +14,12 @@ def merge_outputs(out: Path, sources: list[Path]) -> str:
     repositories = [s for s in sources if s.is_file()]
     if repositories or out.suffix == ".h5":
         from rgb2cad.cache.repository import merge_repositories
-        from rgb2cad.pipeline.estimate.shortlist import catalogue_index
+        from rgb2cad.pipeline.export import index_catalogue
 
         if len(repositories) != len(sources) or not sources:
             raise ValueError("merge OUT.h5 REPO.h5...: give repository files only")
         ids = merge_repositories(out, sources)
-        catalogue_index(out)  # of a large catalogue, as export builds it
+        index_catalogue(out)
         return f"{len(ids)} objects; repository: {out}"
     from rgb2cad.pipeline.render.merge import merge_caches
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import heapq
 from dataclasses import dataclass
+from pathlib import Path
 
 # A mesh of this many bytes costs one more object's worth of work (loading, decimating and
 # rendering grow with it); below it, objects cost about the same.
@@ -46,6 +47,15 @@ class Share:
 def object_cost(size_bytes: int | None) -> float:
     """Relative work of one object with a mesh file of `size_bytes` (None: unknown)."""
     return 1.0 + (size_bytes or 0) / BYTES_PER_OBJECT
+
+
+def file_cost(path: Path) -> float:
+    """object_cost of the mesh file at `path`; an unreadable or absent one costs as an
+    unknown size (its share reports it, or the CAD folder is elsewhere)."""
+    try:
+        return object_cost(Path(path).stat().st_size)
+    except OSError:
+        return object_cost(None)
 
 
 def partition(costs: dict[str, float], count: int) -> list[list[str]]:

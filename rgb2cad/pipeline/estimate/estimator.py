@@ -124,8 +124,10 @@ class Estimator:
             raise EstimateError(
                 f"{repo_path}: exported with another model ({exported_with.get('model_path')});"
                 f" run `rgb2cad export --model {run_dir} --out {repo_path}` first")
-        return cls(model, repos, config,
-                   catalogue_index(repo_path, config.catalogue, object_ids))
+        # The whole catalogue's index is cached beside the file; a subset's is built in
+        # __init__ from the descriptors just read.
+        index = None if object_ids else catalogue_index(repo_path, config.catalogue)
+        return cls(model, repos, config, index)
 
     def estimate(self, image: np.ndarray, K: np.ndarray, bbox: Box | None = None,
                  object_id: str | None = None) -> PoseResult:

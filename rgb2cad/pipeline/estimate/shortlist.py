@@ -158,19 +158,19 @@ def load_index(repo_path: Path, config: CatalogueConfig) -> CatalogueIndex | Non
         return None
 
 
-def catalogue_index(repo_path: Path, config: CatalogueConfig = CatalogueConfig(),
-                    object_ids: list[str] | None = None) -> CatalogueIndex | None:
+def catalogue_index(repo_path: Path, config: CatalogueConfig = CatalogueConfig()
+                    ) -> CatalogueIndex | None:
     """The index of the repository's objects where they are config.index_from or more
     (None below: exact matching), from the cache beside it, else built and cached."""
-    ids = object_ids or list_objects(repo_path)
+    ids = list_objects(repo_path)
     if config.index_from <= 0 or len(ids) < config.index_from:
         return None
-    index = load_index(repo_path, config) if object_ids is None else None
+    index = load_index(repo_path, config)
     if index is not None:
         return index
 
     log.info("%s: indexing the descriptors of %d objects", repo_path, len(ids))
     index = CatalogueIndex.build(lambda: iter_descriptors(repo_path, ids), config)
-    if object_ids is None and os.access(Path(repo_path).parent, os.W_OK):
+    if os.access(Path(repo_path).parent, os.W_OK):
         save_index(index, repo_path, config)
     return index

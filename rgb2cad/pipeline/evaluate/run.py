@@ -152,11 +152,12 @@ def run_evaluation(instances: list[Instance], repos: dict[str, ObjectRepository]
     bar = tqdm(total=sum(map(len, groups)), unit="instance", disable=not progress,
                dynamic_ncols=True)
     found: list[list[InstanceResult]] = [[] for _ in groups]
+    device = "cpu" if model is None else str(next(model.net.parameters()).device)
+    model_path = None if model is None else model.path
     if ray:
         from rgb2cad.pipeline.evaluate.ray_eval import ray_groups
 
-        device = "cpu" if model is None else str(next(model.net.parameters()).device)
-        init = (None if model is None else model.path, device, repos, config, ray_cpus)
+        init = (model_path, device, repos, config, ray_cpus)
         for k, rows in ray_groups(groups, _start_worker, _worker_group, init, methods,
                                   modality, seed, ray, workers, ray_cpus):
             found[k] = rows
@@ -172,8 +173,7 @@ def run_evaluation(instances: list[Instance], repos: dict[str, ObjectRepository]
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         threads = max(1, (os.cpu_count() or 1) // workers)
-        device = "cpu" if model is None else str(next(model.net.parameters()).device)
-        init = (None if model is None else model.path, device, repos, config, threads)
+        init = (model_path, device, repos, config, threads)
         with ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"),
                                  initializer=_start_worker, initargs=init) as pool:
             futures = [pool.submit(_worker_group, k, g, methods, modality, seed)

@@ -5,12 +5,11 @@ it (the same shard files, byte for byte, and the same index.json)."""
 from __future__ import annotations
 
 import logging
-import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rgb2cad.cache.atomic import temporary_name
+from rgb2cad.cache.atomic import atomic_path
 from rgb2cad.cache.lock import exclusive_lock
 from rgb2cad.cache.render_index import (
     INDEX_NAME,
@@ -59,12 +58,8 @@ def cache_indexes(cache_dir: Path) -> list[tuple[Path, dict]]:
 
 def _copy_atomic(source: Path, target: Path) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temporary_name(target)
-    try:
+    with atomic_path(target) as tmp:
         shutil.copyfile(source, tmp)
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def merge_caches(out_dir: Path, sources: list[Path]) -> CacheMergeSummary:

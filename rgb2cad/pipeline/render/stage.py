@@ -47,7 +47,7 @@ from rgb2cad.pipeline.render.jobs import (
     ShardTask,
     run_shard_task,
 )
-from rgb2cad.pipeline.sharding import Share, object_cost, select_share
+from rgb2cad.pipeline.sharding import Share, file_cost, select_share
 
 log = logging.getLogger(__name__)
 SHARD_FOLDERS = {DEPTH.name: "shards", RGBD.name: "rgbd"}
@@ -231,13 +231,7 @@ def _share_of(cad_files: list[CadFile], share: Share | None) -> list[CadFile]:
     """The CAD files of `share`, balanced by file size (the same split in every job)."""
     if share is None:
         return cad_files
-    costs = {}
-    for cad in cad_files:
-        try:
-            costs[cad.object_id] = object_cost(cad.path.stat().st_size)
-        except OSError:  # unreadable: its share reports it
-            costs[cad.object_id] = object_cost(None)
-    mine = select_share(costs, share)
+    mine = select_share({cad.object_id: file_cost(cad.path) for cad in cad_files}, share)
     return [cad for cad in cad_files if cad.object_id in mine]
 
 
