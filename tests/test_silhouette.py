@@ -22,7 +22,7 @@ def test_a_square_covers_the_cells_it_projects_onto():
     # 64 px image, 4 x 4 cells of 16 px, rastered at 32 x 32 (2 px a sample); f = 64, centre
     # 31.5: the square of half side 0.2 at z = 1 spans pixels 31.5 +- 12.8 = [18.7, 44.3]:
     # samples 10..21 have their centres inside, 6 of the 8 of cells 1 and 2 per axis. OpenCV
-    # also fills the samples its edges cross: one more per side at most.
+    # marks the samples within half a sample of its edges: one more per side at most.
     K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
     v, f, pose = _square(0.2, 1.0)
     cells = silhouette_cells(v, f, K, pose, 64, 4)
@@ -113,3 +113,27 @@ def test_a_decimated_mesh_keeps_the_silhouette_with_fewer_faces():
     assert soft_iou(full, coarse) > 0.9
     kept_v, kept_f = decimate(v, f, len(f))  # within the limit: unchanged
     assert kept_v is v and kept_f is f
+
+
+def test_a_closed_mesh_draws_the_same_silhouette_and_depth_from_its_front_faces():
+    import trimesh
+
+    from rgb2cad.geometry.depth_raster import depth_map
+    from rgb2cad.geometry.silhouette import mesh_winding
+
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    assert mesh_winding(v, f) == 1 and mesh_winding(v, f[:, ::-1]) == -1
+    assert mesh_winding(v, f[1:]) == 0  # a hole: open
+    K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[:3, 3] = [0.1, -0.05, 2.0]
+    for faces, winding in ((f, 1), (f[:, ::-1], -1)):
+        # A face grown by half a pixel along its edges' normals reaches a little further at
+        # sharp corners: the rim may differ by a pixel or so.
+        front = silhouette_raster(v, faces, K, pose, 64, 64, winding)
+        every = silhouette_raster(v, faces, K, pose, 64, 64)
+        assert (front != every).sum() <= 2 and front.sum() > 500
+        # The wrong winding would draw the far side: the depths tell.
+        np.testing.assert_array_equal(depth_map(v, faces, K, pose, 64, 64, winding),
+                                      depth_map(v, faces, K, pose, 64, 64))

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from rgb2cad.geometry.edge_kernels import score_templates
 from rgb2cad.geometry.edges import MeshEdges, visible_edge_samples
 
 
@@ -115,23 +116,18 @@ class TemplateMatch:
 
 def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
                     box: tuple[float, float, float, float], rolls: int = 36,
-                    tau_px: float = 4.0, count: int = 8, chunk: int = 50) -> list[TemplateMatch]:
+                    tau_px: float = 4.0, count: int = 8) -> list[TemplateMatch]:
     """The `count` best templates (each view at `rolls` turns about the optical axis) on a
     photo's edges (geometry.edges.EdgeField, intrinsics K (3, 3)), each scaled and moved so
     that the box of its points fills the photo's object `box` (x0, y0, x1, y1, px) along
     the axis that the box fills more (the other may be cut by an occluder). The score is
     edge_agreement's: exp(-d^2 / 2 tau^2) x |cos| between the edge's normal and the photo's
-    gradient, averaged over the template's points. At most one match per view. Views are
-    scored `chunk` at a time, which bounds the memory and runs faster than all at once."""
+    gradient, averaged over the template's points. At most one match per view (scored by
+    a compiled loop, raster_kernels.score_templates)."""
     angles = np.arange(rolls) * 2 * np.pi / rolls
-    distance = field.distance.reshape(-1)
-    gradient = field.gradient.reshape(-1, 2).astype(np.float32, copy=False)
-    parts = [_score_views(distance, gradient, field.distance.shape,
-                          templates.points[i:i + chunk], templates.normals[i:i + chunk],
-                          angles, box, K, tau_px)
-             for i in range(0, len(templates.points), chunk)]
-    # (V, R) scores, (V, R) scales, (V, R, 2) offsets
-    score, scale, offset = (np.concatenate(p) for p in zip(*parts, strict=True))
+    score, scale, offset = score_templates(
+        templates.points, templates.normals, angles, np.asarray(box, np.float64),
+        float(K[0, 0]), float(K[1, 1]), field.closeness(float(tau_px)), field.gradient)
     score = np.where(templates.valid[:, None], score, 0.0)
     best_roll = score.argmax(axis=1)
     per_view = score[np.arange(len(score)), best_roll]
@@ -139,37 +135,6 @@ def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
     return [TemplateMatch(float(per_view[i]), int(i), float(angles[best_roll[i]]),
                           float(scale[i, best_roll[i]]), offset[i, best_roll[i]].astype(float))
             for i in order]
-
-
-def _score_views(distance: np.ndarray, gradient: np.ndarray, shape: tuple[int, int],
-                 points: np.ndarray, normals: np.ndarray, angles: np.ndarray, box: tuple,
-                 K: np.ndarray, tau_px: float):
-    """Scores (V, R), scales (V, R) and offsets (V, R, 2) of views' points and normals
-    (V, P, 2) at every roll of `angles` (R,), for match_templates; `distance` (H x W,) and
-    `gradient` (H x W, 2) are the edge field's, flattened, of an image of `shape` (H, W)."""
-    c = np.cos(angles).astype(np.float32)[:, None]  # (R, 1)
-    s = np.sin(angles).astype(np.float32)[:, None]
-    px, py = points[:, None, :, 0], points[:, None, :, 1]  # (V, 1, P)
-    x, y = c * px - s * py, s * px + c * py  # (V, R, P) rolled
-    x0, y0, x1, y1 = box
-    fx, fy = np.float32(K[0, 0]), np.float32(K[1, 1])
-    low_x, high_x, low_y, high_y = x.min(axis=2), x.max(axis=2), y.min(axis=2), y.max(axis=2)
-    scale = np.maximum((x1 - x0) / np.maximum((high_x - low_x) * fx, 1e-9),
-                       (y1 - y0) / np.maximum((high_y - low_y) * fy, 1e-9))  # (V, R)
-    offset_x = (x0 + x1) / 2 - scale * (low_x + high_x) / 2 * fx
-    offset_y = (y0 + y1) / 2 - scale * (low_y + high_y) / 2 * fy
-    col = np.rint(x * (scale * fx)[..., None] + offset_x[..., None]).astype(np.int32)
-    row = np.rint(y * (scale * fy)[..., None] + offset_y[..., None]).astype(np.int32)
-    h, w = shape
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    flat = np.where(inside, row * w + col, 0)
-    d = distance[flat]
-    gx, gy = gradient[flat, 0], gradient[flat, 1]
-    # |cos| between the photo's gradient and the rolled normal (c nx - s ny, s nx + c ny).
-    nx, ny = normals[:, None, :, 0], normals[:, None, :, 1]
-    cos = c * (gx * nx + gy * ny) + s * (gy * nx - gx * ny)
-    agree = np.where(inside, np.exp(-0.5 * (d / tau_px) ** 2) * np.abs(cos), 0.0)
-    return agree.mean(axis=2), scale, np.stack([offset_x, offset_y], axis=-1)
 
 
 def template_pose(templates: EdgeTemplates, match: TemplateMatch, K: np.ndarray) -> np.ndarray:

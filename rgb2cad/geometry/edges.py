@@ -13,13 +13,16 @@ orientation, a sharp test of a pose where a silhouette on the 16 x 16 cell grid 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.depth_raster import depth_map
+from rgb2cad.geometry.edge_kernels import edge_samples, evidence_sum
+from rgb2cad.geometry.raster_kernels import min_depth
+from rgb2cad.geometry.silhouette import mesh_winding
 
 
 @dataclass(frozen=True)
@@ -33,6 +36,7 @@ class MeshEdges:
     centres: np.ndarray  # (F, 3) face centroids
     vertices: np.ndarray  # (P', 3) the occluder mesh of the visibility raster
     triangles: np.ndarray  # (F', 3)
+    winding: int = 0  # the occluder's geometry.silhouette.mesh_winding
 
 
 def mesh_edges(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 45.0,
@@ -61,7 +65,8 @@ def mesh_edges(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 45.0
     crease = (second >= 0) & (cos_angle < np.cos(np.radians(crease_deg)))
     occluder_v, occluder_f = (vertices, faces) if occluder is None else occluder
     return MeshEdges(vertices[unique], adjacent, crease, normals, tri.mean(axis=1),
-                     np.asarray(occluder_v, float), np.asarray(occluder_f, np.int64))
+                     np.asarray(occluder_v, float), np.asarray(occluder_f, np.int64),
+                     mesh_winding(occluder_v, occluder_f))
 
 
 @dataclass(frozen=True)
@@ -72,6 +77,15 @@ class EdgeField:
     distance: np.ndarray  # (H, W) px
     gradient: np.ndarray  # (H, W, 2) unit (gx, gy) of the nearest edge pixel
     nearest: np.ndarray  # (H, W, 2) (u, v) of the nearest edge pixel
+    _closeness: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def closeness(self, tau_px: float) -> np.ndarray:
+        """(H, W) exp(-d^2 / 2 tau^2) of each pixel's distance d to the nearest edge, kept
+        per tau: the scores look it up some thousand times a photo."""
+        if tau_px not in self._closeness:
+            self._closeness[tau_px] = np.exp(
+                -0.5 * (self.distance.astype(np.float64) / tau_px) ** 2)
+        return self._closeness[tau_px]
 
 
 def photo_edge_field(rgb: np.ndarray, low: float = 30.0, high: float = 90.0,
@@ -110,47 +124,22 @@ def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarr
     with_points their camera-frame points (S, 3) too, and with_contour (last) whether each
     lies on the contour (S,) bool (else on a crease).
     """
-    R, t = cam_from_obj[:3, :3], cam_from_obj[:3, 3]
-    ends = edges.ends @ R.T + t  # (E, 2, 3)
-    if (ends[..., 2] <= 1e-9).any():
+    cam_from_obj = np.ascontiguousarray(cam_from_obj, dtype=np.float64)
+    if min_depth(edges.ends.reshape(-1, 3), cam_from_obj) <= 1e-9:
         empty = (np.zeros((0, 2)), np.zeros((0, 2)))
         empty += (np.zeros((0, 3)),) if with_points else ()
         return empty + ((np.zeros(0, bool),) if with_contour else ())
-    normals = edges.normals @ R.T
-    centres = edges.centres @ R.T + t
-    towards = np.einsum("ij,ij->i", normals, centres) < 0  # (F,)
-    first, second = edges.faces[:, 0], edges.faces[:, 1]
-    a = towards[first]
-    b = np.where(second >= 0, towards[np.maximum(second, 0)], False)
-    contour = a != b
-    drawn = (edges.crease & (a | b)) | contour
-    ends, contour = ends[drawn], contour[drawn]
-    uvw = ends @ K.T
-    uv = uvw[..., :2] / uvw[..., 2:]  # (E', 2, 2)
-    length = np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1)
-    counts = np.maximum(1, np.ceil(length / step_px).astype(np.int64))
-    edge = np.repeat(np.arange(len(counts)), counts)
-    along = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts) + 0.5) \
-        / counts[edge]
-    # Points are spaced evenly in 3D; the image spacing varies little across one edge.
-    points = ends[edge, 0] + along[:, None] * (ends[edge, 1] - ends[edge, 0])
-    samples = points @ K.T
-    uv_s = samples[:, :2] / samples[:, 2:]
-    direction = uv[edge, 1] - uv[edge, 0]
-    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
+    K = np.ascontiguousarray(K, dtype=np.float64)
     small = max(1, size // raster_scale)
     raster_from_image = scale_crop_matrix(0.0, 0.0, size, small)
     zbuf = depth_map(edges.vertices, edges.triangles, raster_from_image @ K, cam_from_obj,
-                     small, small)
-    cell = np.round(uv_s @ raster_from_image[:2, :2].T + raster_from_image[:2, 2]).astype(
-        np.int64)
-    inside = (cell >= 0).all(axis=1) & (cell < small).all(axis=1)
-    z_there = np.zeros(len(uv_s))
-    z_there[inside] = zbuf[cell[inside, 1], cell[inside, 0]]
-    visible = inside & ((z_there == 0) | (points[:, 2] <= z_there + depth_tolerance))
-    out = (uv_s[visible], direction[visible])
-    out += (points[visible],) if with_points else ()
-    return out + ((contour[edge][visible],) if with_contour else ())
+                     small, small, edges.winding)
+    uv, direction, points, contour = edge_samples(
+        edges.ends, edges.faces, edges.crease, edges.normals, edges.centres, K, cam_from_obj,
+        float(step_px), zbuf, raster_from_image, float(depth_tolerance))
+    out = (uv, direction)
+    out += (points,) if with_points else ()
+    return out + ((contour,) if with_contour else ())
 
 
 def edge_agreement(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray,
@@ -199,11 +188,8 @@ def edge_evidence(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_ob
                                                   depth_tolerance, with_contour=True)
     if len(uv) == 0:
         return -np.inf
-    agree, inside = _point_agreement(field, uv, direction, tau_px)
-    c = np.full(len(uv), 0.1)
-    pixel = np.round(uv[inside]).astype(np.int64)
-    c[inside] = chance[pixel[:, 1], pixel[:, 0]]
-    return edge_log_likelihood_ratio(agree, c, contour, p_contour, p_crease) / norm_points
+    return evidence_sum(uv, direction, contour, field.closeness(float(tau_px)),
+                        field.gradient, chance, float(p_contour), float(p_crease)) / norm_points
 
 
 def _point_agreement(field: EdgeField, uv: np.ndarray, direction: np.ndarray,

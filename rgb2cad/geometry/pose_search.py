@@ -68,7 +68,8 @@ def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
 
 def place_on_mask(vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,
                   centre_obj: np.ndarray, K: np.ndarray, image_size: int,
-                  mask_cells: np.ndarray, reference_depth: float) -> np.ndarray | None:
+                  mask_cells: np.ndarray, reference_depth: float,
+                  winding: int = 0) -> np.ndarray | None:
     """A pose with the given rotation (3, 3) whose silhouette lies on a soft object mask.
 
     The object's centre goes on the ray through the mask's centroid, at the depth where the
@@ -79,7 +80,8 @@ def place_on_mask(vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,
         vertices: (P, 3), faces: (F, 3) the mesh; centre_obj: (3,) the point put on the ray;
         K: (3, 3) of the square image of side image_size px; mask_cells: (c, c) in [0, 1] on
         the image's cell grid; reference_depth: a depth at which the whole model is in front
-        of the camera (a few times its size).
+        of the camera (a few times its size); winding: the mesh's
+        geometry.silhouette.mesh_winding (its rasters then draw front faces only).
     Returns:
         cam_from_obj (4, 4), or None for an empty mask or an empty silhouette.
     """
@@ -101,7 +103,8 @@ def place_on_mask(vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,
     # Twice: at the reference depth the silhouette covers few cells, and its area on the
     # grid is coarse; the second estimate measures it at about the right size.
     for _ in range(2):
-        area = silhouette_cells(vertices, faces, K, pose, image_size, cells).sum()
+        area = silhouette_cells(vertices, faces, K, pose, image_size, cells,
+                                winding=winding).sum()
         if area <= 0:
             return None
         depth = depth * np.sqrt(area / mass)

@@ -16,6 +16,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from rgb2cad.geometry.raster_kernels import mask_box, split_agreement
+
 
 def colour_bins(rgb: np.ndarray, levels: int = 16) -> np.ndarray:
     """Each pixel's colour bin (H, W) int64 in [0, levels ** 3) of an image (H, W, 3) uint8,
@@ -37,33 +39,21 @@ def region_agreement(bins: np.ndarray, mask: np.ndarray, band_px: int = 6,
     photo's colours are each seen about once, so with itself counted every pixel looks like
     its own side and any silhouette splits them (near 1); without, chance gives 0.5. The
     ranking of poses on an ordinary photo hardly changes; the level at chance does."""
-    m = mask.astype(np.uint8)
-    if m.sum() < 10:
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    count, ys0, ys1, xs0, xs1 = mask_box(m)
+    if count < 10:
         return 0.0
-    ys, xs = np.nonzero(m)
     h, w = mask.shape
     # The band lies within band_px of the silhouette's box: work on that window only.
-    y0, y1 = max(ys.min() - band_px - 1, 0), min(ys.max() + band_px + 2, h)
-    x0, x1 = max(xs.min() - band_px - 1, 0), min(xs.max() + band_px + 2, w)
-    m, b = m[y0:y1, x0:x1], bins[y0:y1, x0:x1]
+    y0, y1 = max(ys0 - band_px - 1, 0), min(ys1 + band_px + 2, h)
+    x0, x1 = max(xs0 - band_px - 1, 0), min(xs1 + band_px + 2, w)
+    m, b = m[y0:y1, x0:x1], np.ascontiguousarray(bins[y0:y1, x0:x1])
     inside = m.astype(bool)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band_px + 1, 2 * band_px + 1))
     # Outside the image counts as background, so a mask touching the border erodes there.
     inner = inside & ~cv2.erode(m, kernel, borderType=cv2.BORDER_CONSTANT,
                                 borderValue=0).astype(bool)
     outer = cv2.dilate(m, kernel).astype(bool) & ~inside
-    if inner.sum() < 10 or outer.sum() < 10:
-        return 0.0
-    n = levels ** 3
-    b_in, b_out = b[inner], b[outer]
-    n_in, n_out = len(b_in), len(b_out)
-    fg_count = np.bincount(b_in, minlength=n).astype(np.float64)
-    bg_count = np.bincount(b_out, minlength=n).astype(np.float64)
-    own = 1.0 if leave_one_out else 0.0
-    # A pixel's posterior of its own side, with a floor so a lone colour is not certain.
-    floor = 0.5 / n
-    fg, bg = (fg_count[b_in] - own) / (n_in - own), bg_count[b_in] / n_out
-    inside_right = (fg + floor) / (fg + bg + 2 * floor)
-    fg, bg = fg_count[b_out] / n_in, (bg_count[b_out] - own) / (n_out - own)
-    outside_right = (bg + floor) / (fg + bg + 2 * floor)
-    return float(0.5 * (inside_right.mean() + outside_right.mean()))
+    # A pixel's posterior of its own side from the two histograms (split_agreement).
+    return float(split_agreement(b, inner, outer, levels ** 3,
+                                 1.0 if leave_one_out else 0.0))

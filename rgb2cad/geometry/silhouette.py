@@ -3,72 +3,82 @@ against the photo branch's keypoint map, which the mask loss teaches to cover th
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from rgb2cad.geometry.crop import scale_crop_matrix
+from rgb2cad.geometry.raster_kernels import (
+    block_means,
+    fill_mesh,
+    min_depth,
+    project_vertices,
+)
 
-_SUBPIXEL_BITS = 4  # cv2.fillPoly's fixed-point shift
+
+def mesh_winding(vertices: np.ndarray, faces: np.ndarray) -> int:
+    """1 where a mesh (V, 3), (F, 3) is closed and its faces wind counter-clockwise seen from
+    outside (every edge borders two faces that run it in opposite directions, and the
+    signed volume is positive), -1 where closed and wound the other way, 0 otherwise (open,
+    non-manifold or mixed): the rasters may then draw a closed mesh's front faces only."""
+    faces = np.asarray(faces, np.int64)
+    if len(faces) == 0:
+        return 0
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    n = int(faces.max()) + 1
+    forward = np.sort(directed[:, 0] * n + directed[:, 1])
+    backward = np.sort(directed[:, 1] * n + directed[:, 0])
+    if (np.diff(forward) == 0).any() or not np.array_equal(forward, backward):
+        return 0
+    tri = np.asarray(vertices, np.float64)[faces]
+    volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()
+    return 0 if abs(volume) < 1e-12 else int(np.sign(volume))
 
 
 def silhouette_mask(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
                     cam_from_obj: np.ndarray, height: int, width: int,
-                    point_area: float = 0.0) -> np.ndarray:
+                    winding: int = 0) -> np.ndarray:
     """Binary mask (H, W) of a mesh (V, 3), (F, 3) projected at a pose; triangles with a
-    vertex behind the camera are dropped.
-
-    Each triangle is filled on its own (fillPoly given many polygons fills by the even-odd
-    rule and cuts holes where triangles overlap, as front and back faces of a closed mesh do).
-    Triangles under point_area px mark the pixel under their centroid instead: a 20k-face
-    mesh on a small raster then costs about 1 ms, not one call per face.
-    """
+    vertex behind the camera are dropped. A pixel is marked where its centre lies within
+    half a pixel of a triangle (raster_kernels.fill_mesh), about the pixels that the
+    triangle touches: a triangle smaller than a pixel still marks one. winding (mesh_winding)
+    1 or -1 draws the front faces of a closed mesh only, which cover the same pixels."""
     mask = np.zeros((height, width), np.uint8)
     if len(faces) == 0:
         return mask.astype(bool)
-    points = vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
-    front = (points[faces, 2] > 1e-9).all(axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):  # points behind are dropped here
-        uv = points @ K.T
-        uv = uv[:, :2] / uv[:, 2:]
-    triangles = uv[faces[front]]  # (F, 3, 2)
-    triangles = triangles[np.isfinite(triangles).all(axis=(1, 2))
-                          & (np.abs(triangles) < 1e6).all(axis=(1, 2))]
-    edge1, edge2 = triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
-    area = 0.5 * np.abs(edge1[:, 0] * edge2[:, 1] - edge1[:, 1] * edge2[:, 0])
-    small = area < point_area
-    centre = np.round(triangles[small].mean(axis=1)).astype(int)
-    inside = (centre[:, 0] >= 0) & (centre[:, 0] < width) & (centre[:, 1] >= 0) \
-        & (centre[:, 1] < height)
-    mask[centre[inside, 1], centre[inside, 0]] = 1
-    for tri in np.round(triangles[~small] * (1 << _SUBPIXEL_BITS)).astype(np.int32):
-        cv2.fillConvexPoly(mask, tri, 1, lineType=cv2.LINE_8, shift=_SUBPIXEL_BITS)
+    uv, z = project_vertices(np.ascontiguousarray(vertices, dtype=np.float64),
+                             np.ascontiguousarray(K, dtype=np.float64),
+                             np.ascontiguousarray(cam_from_obj, dtype=np.float64))
+    # Seen from the camera (x right, y down) a front face of a counter-clockwise-wound mesh
+    # has a negative signed image area.
+    fill_mesh(uv, z, np.ascontiguousarray(faces, dtype=np.int64), mask, 0.5, -int(winding))
     return mask.astype(bool)
 
 
 def silhouette_raster(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
-                      cam_from_obj: np.ndarray, image_size: int, side: int) -> np.ndarray:
+                      cam_from_obj: np.ndarray, image_size: int, side: int,
+                      winding: int = 0) -> np.ndarray:
     """Binary mask (side, side) of the mesh at a pose in the square image of side image_size
     px with intrinsics K (3, 3), drawn at side px (OpenCV pixel centres); all False if a vertex
-    lies behind the camera or there is no mesh. OpenCV also fills the pixels that the
-    triangles' edges cross, so silhouettes grow by up to one pixel."""
-    if len(faces) == 0 or (
-            (vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3])[:, 2] <= 0).any():
+    lies behind the camera or there is no mesh. Pixels whose centres lie within half a pixel
+    of the mesh are marked, so silhouettes grow by about half a pixel. winding as
+    silhouette_mask's."""
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    cam_from_obj = np.ascontiguousarray(cam_from_obj, dtype=np.float64)
+    if len(faces) == 0 or min_depth(vertices, cam_from_obj) <= 0:
         return np.zeros((side, side), bool)
     raster_from_image = scale_crop_matrix(0.0, 0.0, image_size, side)
     return silhouette_mask(vertices, faces, raster_from_image @ K, cam_from_obj, side, side,
-                           point_area=1.0)
+                           winding)
 
 
 def cell_coverage(raster: np.ndarray, cells: int) -> np.ndarray:
     """(cells, cells) the fraction of each cell that a mask (S, S), S a multiple of cells,
     covers."""
-    k = raster.shape[0] // cells
-    return raster.reshape(cells, k, cells, k).mean(axis=(1, 3))
+    return block_means(np.ascontiguousarray(raster, dtype=bool), cells)
 
 
 def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
                      cam_from_obj: np.ndarray, image_size: int, cells: int,
-                     supersample: int = 8) -> np.ndarray:
+                     supersample: int = 8, winding: int = 0) -> np.ndarray:
     """Fraction of each cell that the mesh covers when seen at `cam_from_obj`.
 
     Args:
@@ -79,7 +89,8 @@ def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
         (cells, cells) floats in [0, 1]; all zeros if a vertex lies behind the camera or there
         is no mesh. Each cell is sampled supersample x supersample times (silhouette_raster).
     """
-    raster = silhouette_raster(vertices, faces, K, cam_from_obj, image_size, cells * supersample)
+    raster = silhouette_raster(vertices, faces, K, cam_from_obj, image_size,
+                               cells * supersample, winding)
     return cell_coverage(raster, cells)
 
 

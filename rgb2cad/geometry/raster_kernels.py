@@ -1,0 +1,242 @@
+"""Compiled loops over triangles and rasters (numba): the silhouettes, z-buffers and region
+statistics that the pose search draws some thousand times a photo (the edges' loops are
+geometry.edge_kernels). A triangle of a coarse outline covers a few pixels of a
+128 px raster, so per-triangle work in numpy or one OpenCV call per triangle costs more in
+overhead than in arithmetic; a compiled loop over each triangle's box costs microseconds.
+
+Pixel centres lie at integer coordinates (OpenCV's convention). The kernels are compiled at
+their first call (and cached beside this file where it is writable), not at import.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _span(lo: float, hi: float, n: int) -> tuple[int, int]:
+    """The pixel indices first..last (clipped to 0..n-1) whose centres lie in [lo, hi];
+    first > last where none does (or either bound is not finite)."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return 1, 0
+    return int(np.ceil(max(lo, 0.0))), int(np.floor(min(hi, n - 1.0)))
+
+
+@njit(cache=True, nogil=True)
+def fill_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, mask: np.ndarray,
+              grow: float, front_sign: int = 0) -> None:
+    """Marks in mask (H, W) uint8 every pixel whose centre lies less than `grow` px outside
+    a face (F, 3) of the mesh with image points uv (V, 2) (inside, or nearer than grow to it
+    along the normal of each of its edges), skipping faces with a corner of camera depth z
+    (V,) at or below 1e-9: grow 0.5 marks about the pixels that the face touches, as
+    OpenCV's filled polygons do. Degenerate faces mark their corners. front_sign -1 or 1
+    draws only the faces whose signed image area has that sign (the front faces of a closed
+    mesh, whose silhouette they alone cover; geometry.silhouette.mesh_winding), 0 all."""
+    h, w = mask.shape
+    for f in range(faces.shape[0]):
+        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+        if z[i] <= 1e-9 or z[j] <= 1e-9 or z[k] <= 1e-9:
+            continue
+        ax, ay, bx, by, cx, cy = uv[i, 0], uv[i, 1], uv[j, 0], uv[j, 1], uv[k, 0], uv[k, 1]
+        x0, x1 = _span(min(ax, bx, cx) - grow, max(ax, bx, cx) + grow, w)
+        y0, y1 = _span(min(ay, by, cy) - grow, max(ay, by, cy) + grow, h)
+        if x0 > x1 or y0 > y1:
+            continue
+        area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area2 * front_sign < -1e-12:  # a back face of a closed mesh
+            continue
+        if abs(area2) <= 1e-12:
+            for px, py in ((ax, ay), (bx, by), (cx, cy)):
+                u, v = round(px), round(py)
+                if 0 <= u < w and 0 <= v < h:
+                    mask[v, u] = 1
+            continue
+        if area2 < 0:  # inside is then where every edge's distance is positive
+            bx, by, cx, cy = cx, cy, bx, by
+        # Per edge p -> q: distance + grow = c + a y - k x, positive inside; strictly
+        # nearer than grow (a pixel centre exactly grow outside is not marked).
+        k0, a0, c0 = _edge_line(bx, by, cx, cy, grow - 1e-9)
+        k1, a1, c1 = _edge_line(cx, cy, ax, ay, grow - 1e-9)
+        k2, a2, c2 = _edge_line(ax, ay, bx, by, grow - 1e-9)
+        # Each edge's distance is linear along a row: the pixels within `grow` of the
+        # face form one span per row, its ends solved for rather than tested.
+        for y in range(y0, y1 + 1):
+            lo, hi = _cut(float(x0), float(x1), k0, c0 + a0 * y)
+            lo, hi = _cut(lo, hi, k1, c1 + a1 * y)
+            lo, hi = _cut(lo, hi, k2, c2 + a2 * y)
+            for x in range(math.ceil(lo), math.floor(hi) + 1):
+                mask[y, x] = 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _edge_line(px: float, py: float, qx: float, qy: float,
+               grow: float) -> tuple[float, float, float]:
+    """(k, a, c) of the signed distance from the edge p -> q plus grow, c + a y - k x."""
+    inv = 1.0 / max(math.sqrt((qx - px) ** 2 + (qy - py) ** 2), 1e-12)
+    k, a = (qy - py) * inv, (qx - px) * inv
+    return k, a, (k * px - a * py) + grow
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cut(lo: float, hi: float, k: float, rhs: float) -> tuple[float, float]:
+    """[lo, hi] cut to where rhs - k x >= 0 (empty: hi < lo)."""
+    if k > 1e-12:
+        return lo, min(hi, rhs / k)
+    if k < -1e-12:
+        return max(lo, rhs / k), hi
+    return (lo, hi) if rhs >= 0.0 else (lo, lo - 1.0)
+
+
+@njit(cache=True, nogil=True)
+def z_buffer_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, depth: np.ndarray,
+                  front_sign: int = 0) -> None:
+    """The nearest z-depth of the faces (F, 3) of a mesh with image points uv (V, 2) and
+    camera depths z (V,) into depth (H, W), 0 where none is seen, skipping faces with a
+    corner at or below z 1e-9: a pixel is covered where its centre lies inside a face
+    (edges included), its depth interpolated as 1 / z is (linear in the image for a plane).
+    Depths already in `depth` (non-zero) compete. front_sign as fill_mesh's: the back faces
+    of a closed mesh lie behind its front faces."""
+    h, w = depth.shape
+    for f in range(faces.shape[0]):
+        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+        if z[i] <= 1e-9 or z[j] <= 1e-9 or z[k] <= 1e-9:
+            continue
+        ax, ay, bx, by, cx, cy = uv[i, 0], uv[i, 1], uv[j, 0], uv[j, 1], uv[k, 0], uv[k, 1]
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if abs(area) <= 1e-12 or area * front_sign < 0:
+            continue
+        iz0, iz1, iz2 = 1.0 / z[i], 1.0 / z[j], 1.0 / z[k]
+        x0, x1 = _span(min(ax, bx, cx), max(ax, bx, cx), w)
+        y0, y1 = _span(min(ay, by, cy), max(ay, by, cy), h)
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
+                w0 = ((bx - x) * (cy - y) - (by - y) * (cx - x)) / area
+                w1 = ((cx - x) * (ay - y) - (cy - y) * (ax - x)) / area
+                w2 = 1.0 - w0 - w1
+                if w0 >= -1e-9 and w1 >= -1e-9 and w2 >= -1e-9:
+                    zz = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
+                    if depth[y, x] == 0.0 or zz < depth[y, x]:
+                        depth[y, x] = zz
+
+
+@njit(cache=True, nogil=True)
+def project_vertices(vertices: np.ndarray, K: np.ndarray, cam_from_obj: np.ndarray):
+    """(uv (V, 2) pixels, z (V,)) of vertices (V, 3) at a pose (4, 4) through K (3, 3); uv
+    is 0 where z <= 1e-9 (behind the camera)."""
+    n = vertices.shape[0]
+    uv = np.zeros((n, 2))
+    z = np.empty(n)
+    for i in range(n):
+        x, y, zi = transform_point(cam_from_obj, vertices[i, 0], vertices[i, 1], vertices[i, 2])
+        z[i] = zi
+        if zi > 1e-9:
+            uv[i, 0], uv[i, 1] = pixel_of(K, x, y, zi)
+    return uv, z
+
+
+@njit(cache=True, nogil=True, inline="always")
+def transform_point(pose: np.ndarray, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """pose (4, 4) applied to the point (x, y, z)."""
+    return (pose[0, 0] * x + pose[0, 1] * y + pose[0, 2] * z + pose[0, 3],
+            pose[1, 0] * x + pose[1, 1] * y + pose[1, 2] * z + pose[1, 3],
+            pose[2, 0] * x + pose[2, 1] * y + pose[2, 2] * z + pose[2, 3])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def pixel_of(K: np.ndarray, x: float, y: float, z: float) -> tuple[float, float]:
+    """The pixel (u, v) of the camera point (x, y, z) through K (3, 3)."""
+    w = K[2, 0] * x + K[2, 1] * y + K[2, 2] * z
+    return ((K[0, 0] * x + K[0, 1] * y + K[0, 2] * z) / w,
+            (K[1, 0] * x + K[1, 1] * y + K[1, 2] * z) / w)
+
+
+@njit(cache=True, nogil=True)
+def min_depth(points: np.ndarray, cam_from_obj: np.ndarray) -> float:
+    """The least camera z of points (N, 3), object frame, at a pose (4, 4); inf for none."""
+    least = np.inf
+    for i in range(points.shape[0]):
+        z = (cam_from_obj[2, 0] * points[i, 0] + cam_from_obj[2, 1] * points[i, 1]
+             + cam_from_obj[2, 2] * points[i, 2] + cam_from_obj[2, 3])
+        least = min(least, z)
+    return least
+
+
+@njit(cache=True, nogil=True)
+def block_means(mask: np.ndarray, cells: int) -> np.ndarray:
+    """(cells, cells) the mean of each k x k block of mask (S, S) bool, S = k x cells."""
+    k = mask.shape[0] // cells
+    out = np.zeros((cells, cells))
+    for row in range(cells):
+        for y in range(row * k, row * k + k):
+            for col in range(cells):
+                count = 0
+                for x in range(col * k, col * k + k):
+                    count += mask[y, x]
+                out[row, col] += count
+    return out / (k * k)
+
+
+@njit(cache=True, nogil=True)
+def mask_box(mask: np.ndarray) -> tuple[int, int, int, int, int]:
+    """(count, y0, y1, x0, x1): how many pixels of mask (H, W) are set and the rows and
+    columns of the first and last; count 0 (and the box empty) for an empty mask."""
+    h, w = mask.shape
+    count, y0, y1, x0, x1 = 0, h, -1, w, -1
+    for y in range(h):
+        for x in range(w):
+            if mask[y, x]:
+                count += 1
+                y0, y1 = min(y0, y), max(y1, y)
+                x0, x1 = min(x0, x), max(x1, x)
+    return count, y0, y1, x0, x1
+
+
+@njit(cache=True, nogil=True)
+def split_agreement(bins: np.ndarray, inner: np.ndarray, outer: np.ndarray, n_bins: int,
+                    own: float) -> float:
+    """geometry.region.region_agreement's score of the colour bins (H, W) of the pixels just
+    inside (inner (H, W) bool) and just outside (outer) a silhouette; 0 where either side
+    has fewer than 10 pixels. own: 1 leaves each pixel out of its own histogram, 0 not."""
+    fg_count = np.zeros(n_bins)
+    bg_count = np.zeros(n_bins)
+    n_in, n_out = 0, 0
+    h, w = bins.shape
+    for y in range(h):
+        for x in range(w):
+            if inner[y, x]:
+                fg_count[bins[y, x]] += 1.0
+                n_in += 1
+            elif outer[y, x]:
+                bg_count[bins[y, x]] += 1.0
+                n_out += 1
+    if n_in < 10 or n_out < 10:
+        return 0.0
+    floor = 0.5 / n_bins  # so that a lone colour is not certain
+    inside_right, outside_right = 0.0, 0.0
+    for y in range(h):
+        for x in range(w):
+            b = bins[y, x]
+            if inner[y, x]:
+                fg, bg = (fg_count[b] - own) / (n_in - own), bg_count[b] / n_out
+                inside_right += (fg + floor) / (fg + bg + 2 * floor)
+            elif outer[y, x]:
+                fg, bg = fg_count[b] / n_in, (bg_count[b] - own) / (n_out - own)
+                outside_right += (bg + floor) / (fg + bg + 2 * floor)
+    return 0.5 * (inside_right / n_in + outside_right / n_out)
+
+
+@njit(cache=True, nogil=True)
+def coverage_iou(mask: np.ndarray, cells_map: np.ndarray) -> float:
+    """geometry.silhouette.soft_iou of the cell coverage (block_means) of mask (S, S) bool
+    with cells_map (c, c) in [0, 1]: sum(min) / sum(max), 0 for two empty maps."""
+    cover = block_means(mask, cells_map.shape[0])
+    low, high = 0.0, 0.0
+    for r in range(cover.shape[0]):
+        for c in range(cover.shape[1]):
+            a, b = cover[r, c], cells_map[r, c]
+            low += min(a, b)
+            high += max(a, b)
+    return low / high if high > 0 else 0.0

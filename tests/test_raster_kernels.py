@@ -1,0 +1,126 @@
+"""The compiled loops (geometry.raster_kernels, geometry.edge_kernels) against answers
+worked by hand."""
+
+import numpy as np
+
+from rgb2cad.geometry.edge_kernels import edge_samples, evidence_sum
+from rgb2cad.geometry.raster_kernels import (
+    fill_mesh,
+    min_depth,
+    project_vertices,
+    z_buffer_mesh,
+)
+
+
+def fill_triangles(triangles: np.ndarray, mask: np.ndarray, grow: float) -> None:
+    """fill_mesh of separate triangles (F, 3, 2), all in front of the camera."""
+    uv = np.ascontiguousarray(triangles.reshape(-1, 2), dtype=np.float64)
+    fill_mesh(uv, np.ones(len(uv)), np.arange(len(uv)).reshape(-1, 3), mask, grow)
+
+
+def test_a_triangle_marks_the_pixels_within_half_a_pixel_of_it():
+    # The right triangle (2, 2), (8, 2), (2, 8): inside are x >= 2, y >= 2, x + y <= 10.
+    # Grown by 0.5: x >= 1.5, y >= 1.5 and (x + y - 10) / sqrt(2) < 0.5.
+    tri = np.array([[[2.0, 2.0], [8.0, 2.0], [2.0, 8.0]]])
+    for corners in (tri, tri[:, ::-1].copy()):  # either winding
+        mask = np.zeros((12, 12), np.uint8)
+        fill_triangles(corners, mask, 0.5)
+        y, x = np.mgrid[:12, :12]
+        expected = (x >= 1.5) & (y >= 1.5) & ((x + y - 10) / np.sqrt(2) < 0.5)
+        assert np.array_equal(mask.astype(bool), expected)
+    mask = np.zeros((12, 12), np.uint8)
+    fill_triangles(tri, mask, 0.0)  # strictly inside
+    assert np.array_equal(mask.astype(bool), (x > 2) & (y > 2) & (x + y < 10))
+
+
+def test_a_triangle_off_the_image_or_degenerate_marks_only_what_lies_on_it():
+    mask = np.zeros((8, 8), np.uint8)
+    fill_triangles(np.array([[[-9.0, -9.0], [-5.0, -9.0], [-9.0, -5.0]]]), mask, 0.5)
+    fill_triangles(np.array([[[np.inf, 0.0], [1.0, 1.0], [0.0, 1.0]]]), mask, 0.5)
+    assert mask.sum() == 0
+    fill_triangles(np.array([[[3.0, 3.0], [3.0, 3.0], [3.0, 3.0]]]), mask, 0.5)
+    assert mask.sum() == 1 and mask[3, 3] == 1
+
+
+def test_the_z_buffer_of_a_slanted_plane_interpolates_depth_as_one_over_z():
+    # A plane z = 2 + x_cam through f = 10, c = 4.5 on a 10 px image: at pixel u the ray
+    # x = (u - 4.5) / 10 z meets it where z = 2 / (1 - (u - 4.5) / 10); its edge x = 1
+    # (z = 3) projects to u = 7.83.
+    K = np.array([[10.0, 0, 4.5], [0, 10.0, 4.5], [0, 0, 1]])
+    v = np.array([[-1.0, -1, 1], [1, -1, 3], [1, 1, 3], [-1, 1, 1]])  # z = 2 + x
+    uv, z = project_vertices(v, K, np.eye(4))
+    depth = np.zeros((10, 10))
+    z_buffer_mesh(uv, z, np.array([[0, 1, 2], [0, 2, 3]]), depth)
+    u = np.arange(8)
+    np.testing.assert_allclose(depth[5, :8], 2.0 / (1.0 - (u - 4.5) / 10.0))
+    assert (depth[:, 8:] == 0).all()
+    assert min_depth(v, np.eye(4)) == 1.0
+
+
+def test_a_square_seen_face_on_gives_its_outline_sampled_every_step():
+    # A square of side 2 at z = 5 facing the camera (f = 50, c = 49.5): its four contour
+    # edges project to 20 px sides, sampled every 2 px: 10 points a side, at the middles
+    # of equal parts, each with its side's direction.
+    v = np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+    ends = np.stack([v, np.roll(v, -1, axis=0)], axis=1)  # (4, 2, 3)
+    normals, centres = np.array([[0, 0, -1.0]]), np.zeros((1, 3))  # one face, towards us
+    K = np.array([[50.0, 0, 49.5], [0, 50.0, 49.5], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[2, 3] = 5.0
+    raster = np.diag([0.25, 0.25, 1.0])
+    raster[:2, 2] = -0.375  # 100 px -> 25 px, pixel centres kept
+    uv, direction, points, contour = edge_samples(
+        ends, np.array([[0, -1]] * 4), np.zeros(4, bool), normals, centres, K, pose, 2.0,
+        np.zeros((25, 25)), raster, 0.01)
+    assert len(uv) == 40 and contour.all()
+    np.testing.assert_allclose(uv[:10, 1], 39.5)  # the first side, y = -1
+    np.testing.assert_allclose(uv[:10, 0], 39.5 + 2.0 * (np.arange(10) + 0.5))
+    np.testing.assert_allclose(direction[:10], [[1.0, 0.0]] * 10)
+    np.testing.assert_allclose(points[:, 2], 5.0)
+    # Behind a nearer occluder everywhere, nothing shows.
+    hidden = edge_samples(ends, np.array([[0, -1]] * 4), np.zeros(4, bool), normals, centres,
+                          K, pose, 2.0, np.full((25, 25), 1.0), raster, 0.01)
+    assert len(hidden[0]) == 0
+
+
+def test_the_evidence_sum_is_the_log_likelihood_ratio_of_the_points_agreement():
+    from rgb2cad.geometry.edges import edge_log_likelihood_ratio
+
+    rng = np.random.default_rng(0)
+    closeness, chance = rng.uniform(size=(20, 30)), rng.uniform(0, 0.9, (20, 30))
+    angle = rng.uniform(0, 2 * np.pi, (20, 30))
+    gradient = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    uv = rng.uniform(-3, 33, (50, 2))  # some off the image
+    turn = rng.uniform(0, 2 * np.pi, 50)
+    direction = np.stack([np.cos(turn), np.sin(turn)], axis=1)
+    contour = rng.uniform(size=50) < 0.5
+    pixel = np.round(uv).astype(int)
+    on = (pixel >= 0).all(axis=1) & (pixel[:, 0] < 30) & (pixel[:, 1] < 20)
+    agree, c = np.zeros(50), np.full(50, 0.1)
+    px, py = pixel[on, 0], pixel[on, 1]
+    normal = np.stack([-direction[on, 1], direction[on, 0]], axis=1)
+    agree[on] = closeness[py, px] * np.abs((gradient[py, px] * normal).sum(axis=1))
+    c[on] = chance[py, px]
+    expected = edge_log_likelihood_ratio(agree, c, contour, 0.9, 0.5)
+    found = evidence_sum(uv, direction, contour, closeness, gradient, chance, 0.9, 0.5)
+    assert abs(found - expected) < 1e-9 * abs(expected)
+
+
+def test_coverage_iou_and_the_nearest_rotation_against_their_definitions():
+    from rgb2cad.geometry.edge_kernels import nearest_rotation
+    from rgb2cad.geometry.raster_kernels import coverage_iou
+
+    mask = np.zeros((8, 8), bool)
+    mask[:4, :4] = True  # covers cell (0, 0) of a 2 x 2 grid, and half of nothing else
+    mask[4:6, 4:8] = True  # half of cell (1, 1)
+    cells = np.array([[1.0, 0.0], [0.5, 0.5]])
+    # min: 1 + 0 + 0 + 0.5 = 1.5; max: 1 + 0 + 0.5 + 0.5 = 2.
+    assert coverage_iou(mask, cells) == 1.5 / 2.0
+    assert coverage_iou(np.zeros((8, 8), bool), np.zeros((2, 2))) == 0.0
+    import cv2
+
+    rotations = np.stack([cv2.Rodrigues(np.array([0.0, 0.0, a]))[0] for a in (0.0, 0.5, 1.0)])
+    target = cv2.Rodrigues(np.array([0.0, 0.0, 0.9]))[0]
+    assert nearest_rotation(target, rotations, np.ones(3, bool)) == 2
+    assert nearest_rotation(target, rotations, np.array([True, True, False])) == 1
+    assert nearest_rotation(target, rotations, np.zeros(3, bool)) == -1
