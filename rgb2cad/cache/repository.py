@@ -8,6 +8,9 @@
     /<object_id>/view_K       (3, 3) float64
     /<object_id>/view_global  (V, G) float32  global descriptors of the views (template baseline)
     /<object_id>/outline_vertices (P, 3) float32, outline_faces (F, 3) int32: mesh for overlays
+    /<object_id>/derived/<name>/<array>  what estimation derives from the outline mesh once
+                              (coarse meshes, edges, edge templates), computed at export;
+                              the group's attribute `format` versions it (DERIVED_FORMAT)
 Object ids with '/' become nested groups. File attributes name the model run.
 
 Export writes each finished object to a part file of its own (REPO.h5.parts/) and then
@@ -19,7 +22,7 @@ from __future__ import annotations
 
 import io
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import quote
 
@@ -37,6 +40,9 @@ from rgb2cad.cache.lock import file_lock
 log = logging.getLogger(__name__)
 
 REPOSITORY_FORMAT = "rgb2cad-repository/1"
+# The derived group's own version: a reader of another version ignores the group (and
+# estimation computes what it needs), so a repository stays readable when it changes.
+DERIVED_FORMAT = "rgb2cad-derived/1"
 PER_OBJECT = ("descriptors", "xyz", "view", "score", "view_cam_from_obj", "view_K",
               "view_global", "outline_vertices", "outline_faces")
 
@@ -55,6 +61,12 @@ class ObjectRepository:
     outline_faces: np.ndarray  # (F, 3)
     size: float  # bounding-box diagonal, CAD units
     up_axis: str
+    # name -> arrays of what estimation derives from the outline mesh (pipeline.estimate.
+    # outline names and decodes them); empty where the repository holds none.
+    derived: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    # geometry.silhouette.mesh_winding of the outline where estimation has measured it (1 or
+    # -1: closed, its rasters draw front faces only); 0: unknown or open. Not stored.
+    outline_winding: int = 0
 
 
 def parts_dir(path: Path) -> Path:
@@ -100,6 +112,13 @@ def _write_group(g: h5py.Group, repo: ObjectRepository) -> None:
     g.create_dataset("view_global", data=repo.view_global.astype(np.float32))
     g.create_dataset("outline_vertices", data=repo.outline_vertices.astype(np.float32))
     g.create_dataset("outline_faces", data=repo.outline_faces.astype(np.int32))
+    if repo.derived:
+        derived = g.create_group("derived")
+        derived.attrs["format"] = DERIVED_FORMAT
+        for name, arrays in sorted(repo.derived.items()):
+            entry = derived.create_group(name)
+            for key, value in sorted(arrays.items()):
+                entry.create_dataset(key, data=np.asarray(value))
     g.attrs["object_id"] = repo.object_id
     g.attrs["size"] = repo.size
     g.attrs["up_axis"] = repo.up_axis
@@ -273,5 +292,15 @@ def read_repository(path: Path, object_ids: list[str] | None = None) -> dict[str
             arrays = {name: g[name][()] for name in PER_OBJECT}
             arrays["descriptors"] = arrays["descriptors"].astype(np.float32)
             out[oid] = ObjectRepository(oid, **arrays, size=float(g.attrs["size"]),
-                                        up_axis=str(g.attrs["up_axis"]))
+                                        up_axis=str(g.attrs["up_axis"]),
+                                        derived=_read_derived(g))
         return out
+
+
+def _read_derived(g: h5py.Group) -> dict[str, dict[str, np.ndarray]]:
+    """An object group's derived arrays; none where it has no derived group or one of
+    another DERIVED_FORMAT (an older or newer rgb2cad's: estimation computes them)."""
+    derived = g.get("derived")
+    if derived is None or derived.attrs.get("format") != DERIVED_FORMAT:
+        return {}
+    return {name: {key: entry[key][()] for key in entry} for name, entry in derived.items()}

@@ -31,6 +31,8 @@ from rgb2cad.geometry.camera import backproject_pixels
 from rgb2cad.model.checkpoint import LoadedModel, load_model, model_sha256
 from rgb2cad.model.data import object_size
 from rgb2cad.model.encoding import encode_depth
+from rgb2cad.pipeline.estimate.config import EstimateConfig
+from rgb2cad.pipeline.estimate.outline import derive
 from rgb2cad.pipeline.sharding import Share, file_cost, select_share
 
 log = logging.getLogger(__name__)
@@ -41,6 +43,10 @@ class ExportConfig:
     views: int = 20  # repository views per object, spread over the sphere
     keypoints: int = 100  # top-scoring keypoints per view
     outline_faces: int = 20000  # mesh faces kept for overlay outlines
+    # Store what estimation with its default settings derives from the outline mesh (coarse
+    # meshes, edges, edge templates; pipeline.estimate.outline.derive), so that no process
+    # spends its first photo of each object on them.
+    derive: bool = True
 
 
 class ExportError(RuntimeError):
@@ -82,7 +88,6 @@ def describe_depth_views(model: LoadedModel, depths: np.ndarray, K: np.ndarray,
     (`estimate.photo_features`), so that the template baseline compares like with like.
     """
     from rgb2cad.geometry.crop import bbox_of_mask
-    from rgb2cad.pipeline.estimate.config import EstimateConfig
     from rgb2cad.pipeline.estimate.features import photo_features
 
     net = model.depth_net
@@ -145,9 +150,13 @@ def _export_object(model: LoadedModel, entry: CacheEntry, cad_dir: Path, config:
     desc, xyz, view, score, global_ = describe_depth_views(
         model, depths, K, poses[views], config.keypoints)
     verts, faces = _outline_mesh(cad_dir, entry, config.outline_faces)
-    write_object(out_path, ObjectRepository(entry.object_id, desc, xyz, view, score,
-                                            poses[views], K, global_, verts, faces, size,
-                                            up_axis), file_attrs)
+    # As the repository stores them, so that what is derived here is what a reader derives.
+    repo = ObjectRepository(entry.object_id, desc, xyz, view, score, poses[views], K,
+                            global_, verts.astype(np.float32), faces.astype(np.int32), size,
+                            up_axis)
+    if config.derive:
+        repo.derived = derive(repo, EstimateConfig())
+    write_object(out_path, repo, file_attrs)
 
 
 @dataclass

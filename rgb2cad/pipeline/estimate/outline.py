@@ -11,6 +11,7 @@ import numpy as np
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.edge_templates import EdgeTemplates, edge_templates
 from rgb2cad.geometry.edges import MeshEdges, mesh_edges
+from rgb2cad.geometry.silhouette import mesh_winding
 from rgb2cad.pipeline.meshes import decimate
 
 
@@ -21,46 +22,101 @@ def outline_centre(repo: ObjectRepository) -> np.ndarray:
     return (repo.outline_vertices.min(axis=0) + repo.outline_vertices.max(axis=0)) / 2
 
 
+def _name(kind: str, *params) -> str:
+    """The name of a derived entry (ObjectRepository.derived): its kind and settings."""
+    return "-".join([kind, *(f"{p:g}" if isinstance(p, float) else str(p) for p in params)])
+
+
 class OutlineCache:
-    """Per object id: coarse outlines, their edges and edge templates, kept once computed."""
+    """Per object id: coarse outlines, their edges and edge templates, kept once computed.
+    Each is taken from the repository's derived entries (computed at export, `derive`)
+    where it holds them for the settings asked, else computed at the first photo."""
 
     def __init__(self) -> None:
         self._kept: dict[tuple, object] = {}
 
-    def _get(self, key: tuple, make):
+    def _get(self, repo: ObjectRepository, name: str, make, decode):
+        key = (repo.object_id, name)
         if key not in self._kept:
-            self._kept[key] = make()
+            stored = repo.derived.get(name)
+            self._kept[key] = make() if stored is None else decode(stored)
         return self._kept[key]
 
     def coarse(self, repo: ObjectRepository, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
         """(vertices (P, 3), faces (F, 3)): the outline mesh decimated to at most max_faces
         (decimate)."""
-        return self._get(("coarse", repo.object_id, max_faces), lambda: decimate(
-            repo.outline_vertices, repo.outline_faces, max_faces))
+        return self._get(repo, _name("coarse", max_faces), lambda: decimate(
+            repo.outline_vertices, repo.outline_faces, max_faces),
+            lambda d: (d["vertices"], d["faces"]))
 
     def fit_repository(self, repo: ObjectRepository, max_faces: int) -> ObjectRepository:
         """The repository with its outline coarsened to at most max_faces for pose fits (the
-        repository itself where it has no more)."""
-        if len(repo.outline_faces) <= max_faces:
-            return repo
-        vertices, faces = self.coarse(repo, max_faces)
-        return dataclasses.replace(repo, outline_vertices=vertices, outline_faces=faces)
+        outline itself where it has no more), and that outline's winding measured."""
+        def make():
+            if len(repo.outline_faces) <= max_faces:
+                vertices, faces = repo.outline_vertices, repo.outline_faces
+            else:
+                vertices, faces = self.coarse(repo, max_faces)
+            return dataclasses.replace(repo, outline_vertices=vertices, outline_faces=faces,
+                                       outline_winding=mesh_winding(vertices, faces))
+
+        key = (repo.object_id, _name("fit", max_faces))
+        if key not in self._kept:
+            self._kept[key] = make()
+        return self._kept[key]
 
     def edges(self, repo: ObjectRepository, max_faces: int, occluder_faces: int,
               crease_deg: float = 45.0) -> MeshEdges:
         """The edges (geometry.edges.mesh_edges, creases from crease_deg) of the outline
         coarsened to at most max_faces, their visibility tested against one of
         occluder_faces."""
-        key = ("edges", repo.object_id, max_faces, occluder_faces, crease_deg)
-        return self._get(key, lambda: mesh_edges(
-            *self.coarse(repo, max_faces), crease_deg,
-            occluder=self.coarse(repo, occluder_faces)))
+        def decode(d):
+            vertices, faces = self.coarse(repo, occluder_faces)
+            return MeshEdges(d["ends"], d["faces"], d["crease"], d["normals"], d["centres"],
+                             np.asarray(vertices, float), np.asarray(faces, np.int64),
+                             mesh_winding(vertices, faces))
+
+        return self._get(repo, _name("edges", max_faces, occluder_faces, float(crease_deg)),
+                         lambda: mesh_edges(*self.coarse(repo, max_faces), crease_deg,
+                                            occluder=self.coarse(repo, occluder_faces)),
+                         decode)
 
     def templates(self, repo: ObjectRepository, max_faces: int, occluder_faces: int,
                   views: int, points: int, crease_deg: float = 45.0) -> EdgeTemplates:
         """Edge templates (geometry.edge_templates) of edges(max_faces, occluder_faces,
         crease_deg) about the outline's box centre."""
-        key = ("templates", repo.object_id, max_faces, occluder_faces, views, points, crease_deg)
-        return self._get(key, lambda: edge_templates(
+        def decode(d):
+            return EdgeTemplates(d["rotations"], d["points"], d["normals"], d["valid"],
+                                 d["centre"], float(d["depth"]))
+
+        name = _name("templates", max_faces, occluder_faces, views, points, float(crease_deg))
+        return self._get(repo, name, lambda: edge_templates(
             self.edges(repo, max_faces, occluder_faces, crease_deg), outline_centre(repo),
-            repo.size, views, points))
+            repo.size, views, points), decode)
+
+
+def derive(repo: ObjectRepository, config) -> dict[str, dict[str, np.ndarray]]:
+    """What estimation with `config` (EstimateConfig) derives from the repository's outline
+    mesh, as named arrays for ObjectRepository.derived: the coarse meshes of the fits and
+    the edges, the edges, and the edge templates where the config uses them. Export stores
+    them, so that no process computes them at its first photo. None without an outline."""
+    if len(repo.outline_faces) == 0:
+        return {}
+    cache, out = OutlineCache(), {}
+    fit, faces = config.verify.fit_faces, config.edges.faces
+    crease = float(config.edges.crease_deg)
+    for count in sorted({fit, faces}):
+        vertices, triangles = cache.coarse(repo, count)
+        out[_name("coarse", count)] = {"vertices": np.asarray(vertices, float),
+                                       "faces": np.asarray(triangles, np.int64)}
+    edges = cache.edges(repo, faces, fit, crease)
+    out[_name("edges", faces, fit, crease)] = {
+        "ends": edges.ends, "faces": edges.faces, "crease": edges.crease,
+        "normals": edges.normals, "centres": edges.centres}
+    settings = config.templates
+    if settings.candidates > 0:
+        t = cache.templates(repo, faces, fit, settings.views, settings.points, crease)
+        out[_name("templates", faces, fit, settings.views, settings.points, crease)] = {
+            "rotations": t.rotations, "points": t.points, "normals": t.normals,
+            "valid": t.valid, "centre": t.centre, "depth": np.float64(t.depth)}
+    return out
