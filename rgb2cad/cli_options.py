@@ -65,9 +65,9 @@ HYPOTHESIS_OPTIONS = _stack(
         "--search-candidates", type=click.IntRange(min=0), default=3, show_default=True,
         help="With --verify: the repository views' rotations, placed on the keypoint map, join "
              "the PnP hypotheses, and this many best-fitting candidates are refined by a local "
-             "search of the fit (150 fits each); 0 switches the search off."),
+             "search of the fit (50 fits each); 0 switches the search off."),
     click.option(
-        "--edge-candidates", type=click.IntRange(min=0), default=6, show_default=True,
+        "--edge-candidates", type=click.IntRange(min=0), default=3, show_default=True,
         help="With the search, on colour photos: this many best-fitting distinct candidates, "
              "aligned by edge ICP, are searched again for the fit to the power 0.25 times the "
              "evidence of the photo's edges, against chance, at the model's visible contour "
@@ -239,7 +239,11 @@ ESTIMATE_OPTIONS = _stack(
                  "photo, tightened by GrabCut) and report it as located_bbox; --no-locate crops "
                  "the whole image instead."),
     click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
-                 help="Also write every result to this .json or .h5 file."),
+                 help="Also write every result to this .json or .h5 file; a batch stopped and "
+                 "run again with the same --out skips the images it had finished."),
+    click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+                 help="Processes sharing the images (each with cores / workers threads and its "
+                 "own model); with more than one, the JSON lines come as images finish."),
     click.option("--viz", "viz_dir", type=click.Path(file_okay=False, path_type=Path),
                  help="Write each photo with the estimated outline and the matched keypoints."),
     click.option("--size", type=click.IntRange(min=32), default=256, show_default=True,

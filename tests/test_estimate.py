@@ -35,6 +35,36 @@ def test_repository_layout_and_points_on_the_mesh(repo, train_cache):
         assert {"model_sha256", "train_config", "export_config"} <= set(f.attrs)
 
 
+def test_export_stores_what_estimation_derives_and_a_reader_uses_it(repo, tmp_path):
+    from rgb2cad.cache import repository
+    from rgb2cad.pipeline.estimate import EstimateConfig
+    from rgb2cad.pipeline.estimate.outline import OutlineCache, derive
+
+    config = EstimateConfig()
+    stored = read_repository(repo)["chair"]
+    assert {n.split("-")[0] for n in stored.derived} == {"coarse", "edges", "templates"}
+    bare = repository.ObjectRepository(**{**stored.__dict__, "derived": {}})
+    # What the reader decodes is what it would compute, array for array.
+    assert set(derive(bare, config)) == set(stored.derived)
+    for name, arrays in derive(bare, config).items():
+        for key, value in arrays.items():
+            np.testing.assert_array_equal(stored.derived[name][key], value, err_msg=name)
+    edges, fit, views = config.edges.faces, config.verify.fit_faces, config.templates.views
+    kept, computed = OutlineCache(), OutlineCache()
+    a = kept.templates(stored, edges, fit, views, config.templates.points)
+    b = computed.templates(bare, edges, fit, views, config.templates.points)
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(kept.edges(stored, edges, fit).triangles,
+                                  computed.edges(bare, edges, fit).triangles)
+    # Another version of the derived group is not read: estimation computes instead.
+    copy = tmp_path / "repo.h5"
+    shutil.copy(repo, copy)
+    with h5py.File(copy, "a") as f:
+        f["chair/derived"].attrs["format"] = "rgb2cad-derived/0"
+    assert read_repository(copy)["chair"].derived == {}
+    assert read_repository(copy)["mug"].derived
+
+
 def test_export_resumes_and_refuses_another_models_repository(train_cache, tiny_run, repo,
                                                               tmp_path):
     copy = tmp_path / "repo.h5"
@@ -387,3 +417,39 @@ def test_edge_templates_find_a_photo_turned_far_about_the_optical_axis(repo):
     features.box = None
     out = solve_hypotheses(features, chair, [], K, EstimateConfig())
     assert np.degrees(geodesic_distance(out.cam_from_obj[:3, :3], true_pose[:3, :3])) > 30
+
+
+def test_of_a_catalogue_only_the_objects_in_doubt_are_searched(train_cache, tiny_run, repo,
+                                                               tmp_path):
+    from rgb2cad.model.checkpoint import load_model
+    from rgb2cad.pipeline.estimate import EstimateConfig, photo_features
+    from rgb2cad.pipeline.estimate.estimator import _solve_candidates
+    from rgb2cad.pipeline.estimate.matching import match_object
+    from rgb2cad.pipeline.estimate.outline import OutlineCache
+    from rgb2cad.pipeline.estimate.solve import solve_object
+
+    inst = load_views(write_views_dataset(train_cache, tmp_path / "views"))[0]
+    repos, model = read_repository(repo), load_model(tiny_run)
+    # Without edges and templates: the bookkeeping is what is tested, and it is quicker.
+    config = EstimateConfig(size=128).replace(edges__candidates=0)
+    features = photo_features(model, inst.read("rgb"), inst.K, inst.bbox, config)
+    matched = [match_object(features, r, config.matching) for r in repos.values()]
+    outlines = OutlineCache()
+    cheap = {m.repo.object_id: solve_object(features, m, inst.K,
+                                            config.replace(search__candidates=0), outlines)
+             for m in matched}
+    full = {m.repo.object_id: solve_object(features, m, inst.K, config, outlines)
+            for m in matched}
+    best = max(cheap, key=lambda o: (cheap[o].ok, cheap[o].score))
+    other = next(o for o in cheap if o != best)
+    # Only the best cheap fit is in doubt at 1.0: it alone is searched, and ranks first.
+    found = _solve_candidates(features, matched, inst.K,
+                              config.replace(catalogue__search_doubt=1.0), outlines)
+    assert [r.object_id for r in found] == [best, other]
+    np.testing.assert_allclose(found[0].cam_from_obj, full[best].cam_from_obj)
+    np.testing.assert_allclose(found[1].cam_from_obj, cheap[other].cam_from_obj)
+    # At 0 every candidate is searched, as before.
+    every = _solve_candidates(features, matched, inst.K,
+                              config.replace(catalogue__search_doubt=0.0), outlines)
+    for r in every:
+        np.testing.assert_allclose(r.cam_from_obj, full[r.object_id].cam_from_obj)

@@ -58,7 +58,9 @@ class SearchConfig:
     candidates switches the search (placements, edges and templates included) off."""
 
     candidates: int = 3
-    evaluations: int = 150
+    # 50 scored the LM-O development set as 150 did, in a third of the fits
+    # (docs/benchmarks.md).
+    evaluations: int = 50
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,9 @@ class EdgeConfig:
     `evaluations` scores each with the broad tolerance, then the `keep` best
     `refine_evaluations` more with the sharp one. 0 candidates switches it off."""
 
-    candidates: int = 6
+    # 3 scored the LM-O development set as 6 did (with the edge templates' 8 starts beside
+    # them), in half the edge searches (docs/benchmarks.md).
+    candidates: int = 3
     evaluations: int = 20
     keep: int = 3
     refine_evaluations: int = 80  # with the region in the score, 40 left it unconverged
@@ -135,13 +139,18 @@ class LocateConfig:
 class CatalogueConfig:
     """Catalogues of index_from objects or more: an inner-product index over all their
     descriptors shortlists the `shortlist` objects most like the photo, and only those are
-    matched (pipeline.estimate.shortlist); smaller ones match every object. 0: never."""
+    matched (pipeline.estimate.shortlist); smaller ones match every object. 0: never. Of
+    any catalogue, the pose search runs only for the objects that the cheap stages leave
+    in doubt (search_doubt)."""
 
     index_from: int = 100
     shortlist: int = 10  # at least matching.pnp_candidates
     neighbours: int = 8  # catalogue descriptors found per photo keypoint
     dims: int = 128  # the index's projection of the descriptors
     nprobe: int = 8  # inverted lists searched (FAISS), of about sqrt(descriptors)
+    # Of the matching.pnp_candidates objects, solved first without the pose search, only
+    # those whose fit is at least this share of the best one's are searched (0: all).
+    search_doubt: float = 0.8
 
 
 @dataclass(frozen=True)

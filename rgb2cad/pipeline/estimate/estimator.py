@@ -56,9 +56,8 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     matched = [match_object(features, repo, config.matching) for repo in candidates.values()]
     matched.sort(key=lambda m: m.score, reverse=True)
     # PnP for the best-matching few only: a catalogue of 100 costs 100 matchings, not 100 PnPs.
-    results = [solve_object(features, m, K, config, outlines)
-               for m in matched[:config.matching.pnp_candidates]]
-    results.sort(key=lambda r: (r.ok, r.score), reverse=True)
+    results = _solve_candidates(features, matched[:config.matching.pnp_candidates], K, config,
+                                outlines)
     best = results[0]
     ok, reason = best.ok, best.reason
     evidence = None
@@ -80,6 +79,31 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
          "matching": shortlisting + sum(m.seconds for m in matched),
          "pnp": sum(r.seconds_pnp for r in results)},
         reason, runner_up, located, best.inlier_pixels, evidence=evidence)
+
+
+def _solve_candidates(features: PhotoFeatures, matched: list, K: np.ndarray,
+                      config: EstimateConfig, outlines: OutlineCache) -> list:
+    """The candidate objects' poses (ObjectPose), best first. With several candidates and
+    the search on, each is first solved without the search (PnP and the fit), and only
+    those within CatalogueConfig.search_doubt of the best such fit are searched: the search
+    costs a hundred times the rest. The searched rank before the others."""
+    doubt = config.catalogue.search_doubt
+    if (len(matched) < 2 or config.search.candidates <= 0 or not config.verify.enabled
+            or doubt <= 0):
+        results = [solve_object(features, m, K, config, outlines) for m in matched]
+        return sorted(results, key=lambda r: (r.ok, r.score), reverse=True)
+    cheap = [solve_object(features, m, K, config.replace(search__candidates=0), outlines)
+             for m in matched]
+    top = max((r.score for r in cheap if r.ok), default=None)
+    searched, rest = [], []
+    for m, r in zip(matched, cheap, strict=True):
+        if top is not None and r.ok and r.score >= doubt * top:
+            searched.append(solve_object(features, m, K, config, outlines))
+            searched[-1].seconds_pnp += r.seconds_pnp
+        else:
+            rest.append(r)
+    return (sorted(searched, key=lambda r: (r.ok, r.score), reverse=True)
+            + sorted(rest, key=lambda r: (r.ok, r.score), reverse=True))
 
 
 def object_presence(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,

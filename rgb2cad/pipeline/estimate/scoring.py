@@ -8,10 +8,11 @@ from __future__ import annotations
 import numpy as np
 
 from rgb2cad.cache.repository import ObjectRepository
+from rgb2cad.geometry.edge_kernels import nearest_rotation, projected_similarity
 from rgb2cad.geometry.edges import MeshEdges, chance_agreement, edge_agreement, edge_evidence
+from rgb2cad.geometry.raster_kernels import coverage_iou
 from rgb2cad.geometry.region import region_agreement
-from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
-from rgb2cad.geometry.viewpoint import geodesic_distances
+from rgb2cad.geometry.silhouette import silhouette_raster
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
 
@@ -21,7 +22,8 @@ def fit_raster(features: PhotoFeatures, repo: ObjectRepository,
     """(S, S) bool the model's silhouette at a pose, FIT_SUPERSAMPLE samples across each
     cell of the keypoint map (geometry.silhouette.silhouette_raster)."""
     return silhouette_raster(repo.outline_vertices, repo.outline_faces, features.K_crop,
-                             cam_from_obj, features.input_size, features.fit_side)
+                             cam_from_obj, features.input_size, features.fit_side,
+                             repo.outline_winding)
 
 
 def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
@@ -32,7 +34,8 @@ def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj
         return 1.0
     if raster is None:
         raster = fit_raster(features, repo, cam_from_obj)
-    return soft_iou(cell_coverage(raster, features.prob_map.shape[0]), features.prob_map)
+    return coverage_iou(np.ascontiguousarray(raster, dtype=bool),
+                        np.ascontiguousarray(features.prob_map))
 
 
 def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
@@ -44,29 +47,39 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
     if features.desc_map is None or len(repo.view_cam_from_obj) == 0:
         return 1.0
     # The nearest view with keypoints: a thin part seen end-on may leave a view none, and
-    # a pose near it would score 0 however well it fits.
-    described = np.bincount(repo.view, minlength=len(repo.view_cam_from_obj)) > 0
+    # a pose near it would score 0 however well it fits. Per photo and object, what does not
+    # depend on the pose is kept in features.view_similarity.
+    described_key = (repo.object_id, "described")
+    if described_key not in features.view_similarity:
+        features.view_similarity[described_key] = np.bincount(
+            repo.view, minlength=len(repo.view_cam_from_obj)) > 0
+    described = features.view_similarity[described_key]
     if not described.any():
         return 0.0
-    distance = geodesic_distances(cam_from_obj[:3, :3], repo.view_cam_from_obj[:, :3, :3])
-    nearest = int(np.argmin(np.where(described, distance, np.inf)))
-    sel = np.flatnonzero(repo.view == nearest)
+    nearest = nearest_rotation(np.ascontiguousarray(cam_from_obj[:3, :3], dtype=np.float64),
+                               _view_rotations(features, repo), described)
     h, w = features.desc_map.shape[:2]
     key = (repo.object_id, nearest)
     if key not in features.view_similarity:
-        features.view_similarity[key] = (features.desc_map.reshape(h * w, -1)
-                                         @ repo.descriptors[sel].T)
-    similarity = features.view_similarity[key]
-    points = repo.xyz[sel] @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
-    stride = features.input_size / w
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = points @ features.K_crop.T
-        cells = np.floor(uv[:, :2] / uv[:, 2:] / stride)
-    ok = (points[:, 2] > 0) & np.isfinite(cells).all(axis=1)
-    ok &= (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
-    cols, rows = cells[ok].astype(int).T
-    sims = similarity[rows * w + cols, np.flatnonzero(ok)]
-    return max(0.0, float(sims.sum()) / len(sel))
+        sel = np.flatnonzero(repo.view == nearest)
+        features.view_similarity[key] = (
+            np.ascontiguousarray(repo.xyz[sel], dtype=np.float64),
+            np.ascontiguousarray(features.desc_map.reshape(h * w, -1) @ repo.descriptors[sel].T,
+                                 dtype=np.float64))
+    xyz, similarity = features.view_similarity[key]
+    total = projected_similarity(xyz, np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                                 np.ascontiguousarray(features.K_crop, dtype=np.float64),
+                                 features.input_size / w, h, w, similarity)
+    return max(0.0, total / len(xyz))
+
+
+def _view_rotations(features: PhotoFeatures, repo: ObjectRepository) -> np.ndarray:
+    """(V, 3, 3) the repository views' rotations, contiguous, kept per photo and object."""
+    key = (repo.object_id, "rotations")
+    if key not in features.view_similarity:
+        features.view_similarity[key] = np.ascontiguousarray(
+            repo.view_cam_from_obj[:, :3, :3], dtype=np.float64)
+    return features.view_similarity[key]
 
 
 def pose_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,

@@ -56,7 +56,7 @@ def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
     for view in repo.view_cam_from_obj:
         pose = place_on_mask(repo.outline_vertices, repo.outline_faces, view[:3, :3], centre,
                              features.K_crop, features.input_size, features.prob_map,
-                             10.0 * repo.size)
+                             10.0 * repo.size, repo.outline_winding)
         if pose is not None:
             poses.append(pose)
     return poses
