@@ -185,7 +185,8 @@ def estimate(ctx, **o) -> None:
         summary = run_estimate(
             list(o["images"]), o["run_dir"], o["repo_path"], estimate_config(o), camera, box,
             o["object_id"], o["out_path"], o["viz_dir"], o["device"],
-            on_result=lambda r: click.echo(json.dumps(r.to_json())))
+            on_result=lambda r: click.echo(json.dumps(r.to_json())), workers=o["workers"],
+            progress=not ctx.obj["quiet"])
     except (FileNotFoundError, KeyError, ValueError, OSError) as exc:
         raise click.ClickException(exc.args[0] if isinstance(exc, KeyError) else str(exc)) \
             from None

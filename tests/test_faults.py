@@ -216,13 +216,19 @@ def test_batch_estimate_killed_then_rerun_skips_the_finished_images(train_cache,
             if line.endswith("}")] if journal.is_file() else []
     if out.is_file():
         done += [r["image"] for r in json.loads(out.read_text())]
-    code, stdout, err = _finish(_rgb2cad(*args))
+    # The rest in two processes: results as they finish, the file in the photos' order.
+    code, stdout, err = _finish(_rgb2cad(*args, "--workers", 2))
     assert code == 0, err
     again = [json.loads(line)["image"] for line in stdout.splitlines()]
     assert sorted(again) == sorted(set(map(str, photos)) - set(done))  # nothing redone
     records = json.loads(out.read_text())
     assert [r["image"] for r in records] == [str(p) for p in photos]
     assert all(r.get("object_id") for r in records) and not journal.exists()
+    if again:  # a worker's pose is this process's
+        code, stdout, _ = _finish(_rgb2cad("estimate", again[0], *args[1 + len(photos):-2]))
+        one = json.loads(stdout.splitlines()[-1])
+        two = next(r for r in records if r["image"] == again[0])
+        np.testing.assert_allclose(one["R"], two["R"], atol=1e-9)
     code, stdout, _ = _finish(_rgb2cad(*args))  # all done: nothing to do
     assert code == 0 and stdout == "" and json.loads(out.read_text()) == records
 

@@ -7,6 +7,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tqdm import tqdm
+
 from rgb2cad.geometry.crop import Box
 from rgb2cad.images import InputError, image_size, read_image
 from rgb2cad.pipeline.estimate.camera import CameraError, CameraOptions
@@ -54,13 +56,16 @@ def run_estimate(images: list[Path], run_dir: Path, repo_path: Path,
                  camera: CameraOptions = CameraOptions(), bbox: Box | None = None,
                  object_id: str | None = None, out_path: Path | None = None,
                  viz_dir: Path | None = None, device: str = "cpu",
-                 on_result: Callable[[PoseResult], None] | None = None) -> EstimateSummary:
+                 on_result: Callable[[PoseResult], None] | None = None, workers: int = 1,
+                 progress: bool = False) -> EstimateSummary:
     """Estimate the pose in every image (files or folders of them) with the model of run_dir
     and the repository at repo_path; `on_result` hears each result as it comes. An image that
     cannot be read or has unusable intrinsics is reported and the batch goes on. With
     out_path, every result is written there (.json or .h5), and noted as it comes in a
     journal beside it: a batch stopped or killed and run again skips the images it had
-    finished (those that could not be read are tried again). With viz_dir, an overlay each."""
+    finished (those that could not be read are tried again). With viz_dir, an overlay each.
+    workers > 1 shares the images among that many processes (results come as they finish;
+    the file at out_path keeps the images' order); `progress` shows a bar (on stderr)."""
     paths = find_images(images)
     _check_options(paths, camera, bbox)
     finished: dict[str, dict] = {}
@@ -70,28 +75,74 @@ def run_estimate(images: list[Path], run_dir: Path, repo_path: Path,
         if finished:
             log.info("%s: %d of the %d images are done already; skipping them", out_path,
                      sum(str(p) in finished for p in paths), len(paths))
+    # Loaded here even where workers load their own: a wrong model or object id is told
+    # once, plainly, not as a broken pool.
     estimator = Estimator.load(run_dir, repo_path, config,
                                [object_id] if object_id else None, device)
     summary = EstimateSummary()
-    records = []
-    for path in paths:
-        if str(path) in finished:
-            records.append(finished[str(path)])
-            summary.skipped += 1
-            continue
-        result = _estimate_one(estimator, path, camera, bbox, viz_dir,
-                               warn=not summary.results)
+    todo = [p for p in paths if str(p) not in finished]
+    summary.skipped = len(paths) - len(todo)
+    done: dict[str, PoseResult] = {}
+    bar = tqdm(total=len(todo), unit="image", disable=not progress or len(todo) < 2,
+               dynamic_ncols=True)
+    for result in _results(estimator, todo, camera, bbox, viz_dir, workers,
+                           (run_dir, repo_path, config, object_id, device)):
         summary.failures += result.object_id is None
-        summary.results.append(result)
-        records.append(result.to_json())
+        done[result.image] = result
         if out_path is not None:
-            append_journal(out_path, records[-1])
+            append_journal(out_path, result.to_json())
         if on_result is not None:
             on_result(result)
+        bar.update(1)
+    bar.close()
+    summary.results = [done[str(p)] for p in todo]
     if out_path is not None:
-        write_records(out_path, records)
+        write_records(out_path, [finished[str(p)] if str(p) in finished
+                                 else done[str(p)].to_json() for p in paths])
         journal_path(out_path).unlink(missing_ok=True)
     return summary
+
+
+def _results(estimator: Estimator, paths: list[Path], camera: CameraOptions,
+             bbox: Box | None, viz_dir: Path | None, workers: int, load_args: tuple):
+    """Each path's PoseResult: in order in this process, or as they finish in `workers`
+    processes (each with its own Estimator, loaded from load_args, and cores / workers
+    threads)."""
+    if workers <= 1 or len(paths) < 2:
+        for k, path in enumerate(paths):
+            yield _estimate_one(estimator, path, camera, bbox, viz_dir, warn=k == 0)
+        return
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    with ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"),
+                             initializer=_start_worker, initargs=(*load_args, threads)) as pool:
+        futures = [pool.submit(_worker_estimate, path, camera, bbox, viz_dir, k == 0)
+                   for k, path in enumerate(paths)]
+        for future in as_completed(futures):
+            yield future.result()
+
+
+# A worker process's Estimator, made once by its initializer.
+_WORKER: dict = {}
+
+
+def _start_worker(run_dir, repo_path, config, object_id, device, threads: int) -> None:
+    import torch
+
+    from rgb2cad.processes import die_with_parent
+
+    die_with_parent()
+    torch.set_num_threads(threads)
+    _WORKER["estimator"] = Estimator.load(run_dir, repo_path, config,
+                                          [object_id] if object_id else None, device)
+
+
+def _worker_estimate(path: Path, camera: CameraOptions, bbox: Box | None,
+                     viz_dir: Path | None, warn: bool) -> PoseResult:
+    return _estimate_one(_WORKER["estimator"], path, camera, bbox, viz_dir, warn)
 
 
 def _check_options(paths: list[Path], camera: CameraOptions, bbox: Box | None) -> None:
