@@ -16,6 +16,15 @@ mesh (the built-in mug, 1152 faces, and the 20480-face sphere), with the pose se
 its edge search (the default), the search without the edge search (--edge-candidates 0) and
 no search (--search-candidates 0), measured side by side.
 
+Real photos (--real RUN REPO DATASET): the estimate of each instance of a data set
+(`rgb2cad evaluate`'s bop:/pix3d:/views: specs) with its annotated box and object, warm (one
+instance first, untimed), with the default settings and without the pose search side by
+side: ms per instance, and its ratio to the network's own forward pass measured warm in the
+same run (the target: at most 4x); inside a long estimate the network's threads fall
+asleep, and PoseResult.seconds["network"], printed beside, measures it slower. --identify adds rows
+without the object given (every object of the repository tried): the pose search for the
+objects the cheap stages leave in doubt (the default) and for all 5 PnP candidates.
+
 Identification (--catalogues): which object of a catalogue of 1 to 1000 synthetic objects a
 photo shows, by matching every object exactly (matching.match_object, as `estimate` does
 below CatalogueConfig.index_from objects) and by the catalogue index's shortlist followed by
@@ -127,6 +136,65 @@ class _Descriptors:
     descriptors: np.ndarray
 
 
+def real_photos(run_dir: str, repo_path: str, spec: str, every: int, min_visib: float,
+                identify: bool) -> None:
+    from pathlib import Path
+
+    from rgb2cad.pipeline.datasets import load_dataset, select_instances
+
+    instances, _ = load_dataset(spec)
+    instances = select_instances(instances, min_visib, every)
+    print(f"real photos: {spec}, {len(instances)} instances (every {every}, visible >= "
+          f"{min_visib}), {torch.get_num_threads()} CPU threads")
+    rows = [("defaults", EstimateConfig(), True),
+            ("--search-candidates 0", EstimateConfig().replace(search__candidates=0), True)]
+    if identify:  # every object of the repository tried, as `estimate` without --object
+        rows += [("catalogue, defaults", EstimateConfig(), False),
+                 ("catalogue, all searched", EstimateConfig().replace(
+                     catalogue__search_doubt=0.0), False)]
+    images = {inst.image: inst.read("rgb") for inst in instances[:1]}
+    # The network's own forward pass, warm (its median over 10 runs on the first instance):
+    # inside a long estimate its threads fall asleep and it measures slower.
+    estimator = Estimator.load(Path(run_dir), Path(repo_path), EstimateConfig())
+    first = instances[0]
+    forward = []
+    for _ in range(11):
+        features = photo_features(estimator.model, images[first.image], first.K, first.bbox,
+                                  estimator.config)
+        forward.append(features.seconds)
+    n = float(np.median(forward[1:])) * 1000
+    print(f"  network forward pass (warm, median of 10): {n:.1f} ms")
+    for label, config, given in rows:
+        estimator = Estimator.load(Path(run_dir), Path(repo_path), config)
+        total, network, right, named = [], [], 0, 0
+        for k, inst in enumerate(instances):
+            if inst.image not in images:
+                images[inst.image] = inst.read("rgb")
+            object_id = inst.object_id if given else None
+            if k == 0:  # compiles and loads what the first photo needs
+                estimator.estimate(images[inst.image], inst.K, inst.bbox, object_id)
+            start = time.perf_counter()
+            found = estimator.estimate(images[inst.image], inst.K, inst.bbox, object_id)
+            total.append(time.perf_counter() - start)
+            network.append(found.seconds["network"])
+            named += found.object_id == inst.object_id
+            right += found.object_id == inst.object_id and _within_30_degrees(
+                found.cam_from_obj, inst)
+        t, inside = np.mean(total) * 1000, np.mean(network) * 1000
+        which = "" if given else f", right object {named / len(total):.2f}"
+        print(f"  {label:24s}: {t:7.1f} ms per instance (median "
+              f"{np.median(total) * 1000:.1f}), {t / n:5.1f}x the network (inside the "
+              f"estimate {inside:5.1f} ms); Acc_pi/6 {right / len(total):.2f}{which}",
+              flush=True)
+
+
+def _within_30_degrees(cam_from_obj: np.ndarray, inst) -> bool:
+    from rgb2cad.geometry.viewpoint import geodesic_distances
+
+    return bool(geodesic_distances(cam_from_obj[:3, :3],
+                                   inst.cam_from_obj[None, :3, :3])[0] < np.pi / 6)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", type=int, nargs="+", default=[1, 10, 100])
@@ -136,7 +204,17 @@ def main() -> None:
     parser.add_argument("--photos", type=int, default=20, help="per identification row")
     parser.add_argument("--noise", type=float, default=1.0)
     parser.add_argument("--identification-only", action="store_true")
+    parser.add_argument("--real", nargs=3, metavar=("RUN", "REPO", "DATASET"),
+                        help="time estimation on a data set's real photos (only that)")
+    parser.add_argument("--every", type=int, default=8, help="with --real: every Nth instance")
+    parser.add_argument("--min-visib", type=float, default=0.5, help="with --real")
+    parser.add_argument("--identify", action="store_true",
+                        help="with --real: also without the object given (the repository's "
+                        "objects as the catalogue), searching the doubtful or all")
     args = parser.parse_args()
+    if args.real:
+        real_photos(*args.real, args.every, args.min_visib, args.identify)
+        return
     if args.catalogues:
         identification(args.catalogues, args.photos, args.noise)
     if args.identification_only:
