@@ -20,10 +20,11 @@ Real photos (--real RUN REPO DATASET): the estimate of each instance of a data s
 (`rgb2cad evaluate`'s bop:/pix3d:/views: specs) with its annotated box and object, warm (one
 instance first, untimed), with the default settings and without the pose search side by
 side: ms per instance, and its ratio to the network's own forward pass measured warm in the
-same run (the target: at most 4x); inside a long estimate the network's threads fall
-asleep, and PoseResult.seconds["network"], printed beside, measures it slower. --identify adds rows
-without the object given (every object of the repository tried): the pose search for the
-objects the cheap stages leave in doubt (the default) and for all 5 PnP candidates.
+same run (the target: at most 4x); PoseResult.seconds["network"], the network's time inside
+the estimates, is printed beside it (on a noisy machine the two differ by tens of ms).
+--identify adds rows without the object given (every object of the repository tried): the
+pose search for the objects the cheap stages leave in doubt (the default) and for all 5 PnP
+candidates.
 
 Identification (--catalogues): which object of a catalogue of 1 to 1000 synthetic objects a
 photo shows, by matching every object exactly (matching.match_object, as `estimate` does
@@ -153,8 +154,8 @@ def real_photos(run_dir: str, repo_path: str, spec: str, every: int, min_visib: 
                  ("catalogue, all searched", EstimateConfig().replace(
                      catalogue__search_doubt=0.0), False)]
     images = {inst.image: inst.read("rgb") for inst in instances[:1]}
-    # The network's own forward pass, warm (its median over 10 runs on the first instance):
-    # inside a long estimate its threads fall asleep and it measures slower.
+    # The network's own forward pass, warm (its median over 10 runs on the first instance),
+    # the ratio's denominator; the network's time inside each estimate is printed beside it.
     estimator = Estimator.load(Path(run_dir), Path(repo_path), EstimateConfig())
     first = instances[0]
     forward = []
