@@ -106,9 +106,12 @@ def test_the_evidence_sum_is_the_log_likelihood_ratio_of_the_points_agreement():
     assert abs(found - expected) < 1e-9 * abs(expected)
 
 
-def test_coverage_iou_and_the_nearest_rotation_against_their_definitions():
+def test_the_soft_iou_of_a_coverage_and_the_nearest_rotation_against_their_definitions():
     from rgb2cad.geometry.edge_kernels import nearest_rotation
-    from rgb2cad.geometry.raster_kernels import coverage_iou
+    from rgb2cad.geometry.silhouette import cell_coverage, soft_iou
+
+    def coverage_iou(mask, cells):
+        return soft_iou(cell_coverage(mask, cells.shape[0]), cells)
 
     mask = np.zeros((8, 8), bool)
     mask[:4, :4] = True  # covers cell (0, 0) of a 2 x 2 grid, and half of nothing else

@@ -37,10 +37,9 @@ def fill_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, mask: np.ndarray
     mesh, whose silhouette they alone cover; geometry.silhouette.mesh_winding), 0 all."""
     h, w = mask.shape
     for f in range(faces.shape[0]):
-        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-        if z[i] <= 1e-9 or z[j] <= 1e-9 or z[k] <= 1e-9:
+        seen, ax, ay, bx, by, cx, cy = _corners(uv, z, faces, f)
+        if not seen:
             continue
-        ax, ay, bx, by, cx, cy = uv[i, 0], uv[i, 1], uv[j, 0], uv[j, 1], uv[k, 0], uv[k, 1]
         x0, x1 = _span(min(ax, bx, cx) - grow, max(ax, bx, cx) + grow, w)
         y0, y1 = _span(min(ay, by, cy) - grow, max(ay, by, cy) + grow, h)
         if x0 > x1 or y0 > y1:
@@ -69,6 +68,15 @@ def fill_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, mask: np.ndarray
             lo, hi = _cut(lo, hi, k2, c2 + a2 * y)
             for x in range(math.ceil(lo), math.floor(hi) + 1):
                 mask[y, x] = 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _corners(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, f: int):
+    """(seen, ax, ay, bx, by, cx, cy): face f's image corners, and whether all three lie in
+    front of the camera (z > 1e-9)."""
+    i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+    seen = z[i] > 1e-9 and z[j] > 1e-9 and z[k] > 1e-9
+    return seen, uv[i, 0], uv[i, 1], uv[j, 0], uv[j, 1], uv[k, 0], uv[k, 1]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -101,14 +109,11 @@ def z_buffer_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, depth: np.nd
     of a closed mesh lie behind its front faces."""
     h, w = depth.shape
     for f in range(faces.shape[0]):
-        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-        if z[i] <= 1e-9 or z[j] <= 1e-9 or z[k] <= 1e-9:
-            continue
-        ax, ay, bx, by, cx, cy = uv[i, 0], uv[i, 1], uv[j, 0], uv[j, 1], uv[k, 0], uv[k, 1]
+        seen, ax, ay, bx, by, cx, cy = _corners(uv, z, faces, f)
         area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        if abs(area) <= 1e-12 or area * front_sign < 0:
+        if not seen or abs(area) <= 1e-12 or area * front_sign < 0:
             continue
-        iz0, iz1, iz2 = 1.0 / z[i], 1.0 / z[j], 1.0 / z[k]
+        iz0, iz1, iz2 = 1.0 / z[faces[f, 0]], 1.0 / z[faces[f, 1]], 1.0 / z[faces[f, 2]]
         x0, x1 = _span(min(ax, bx, cx), max(ax, bx, cx), w)
         y0, y1 = _span(min(ay, by, cy), max(ay, by, cy), h)
         for y in range(y0, y1 + 1):
@@ -229,14 +234,12 @@ def split_agreement(bins: np.ndarray, inner: np.ndarray, outer: np.ndarray, n_bi
 
 
 @njit(cache=True, nogil=True)
-def coverage_iou(mask: np.ndarray, cells_map: np.ndarray) -> float:
-    """geometry.silhouette.soft_iou of the cell coverage (block_means) of mask (S, S) bool
-    with cells_map (c, c) in [0, 1]: sum(min) / sum(max), 0 for two empty maps."""
-    cover = block_means(mask, cells_map.shape[0])
+def soft_iou_of(a: np.ndarray, b: np.ndarray) -> float:
+    """sum(min(a, b)) / sum(max(a, b)) of two maps (c, c); 0 for two empty maps
+    (geometry.silhouette.soft_iou)."""
     low, high = 0.0, 0.0
-    for r in range(cover.shape[0]):
-        for c in range(cover.shape[1]):
-            a, b = cover[r, c], cells_map[r, c]
-            low += min(a, b)
-            high += max(a, b)
+    for r in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            low += min(a[r, c], b[r, c])
+            high += max(a[r, c], b[r, c])
     return low / high if high > 0 else 0.0

@@ -11,6 +11,7 @@ from rgb2cad.geometry.raster_kernels import (
     fill_mesh,
     min_depth,
     project_vertices,
+    soft_iou_of,
 )
 
 
@@ -96,5 +97,4 @@ def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
 
 def soft_iou(a: np.ndarray, b: np.ndarray) -> float:
     """sum(min(a, b)) / sum(max(a, b)) of two maps in [0, 1] of one shape; 0 for two empty maps."""
-    union = float(np.maximum(a, b).sum())
-    return float(np.minimum(a, b).sum()) / union if union > 0 else 0.0
+    return float(soft_iou_of(np.atleast_2d(a), np.atleast_2d(b)))

@@ -57,6 +57,9 @@ class OutlineCache:
                 vertices, faces = repo.outline_vertices, repo.outline_faces
             else:
                 vertices, faces = self.coarse(repo, max_faces)
+            # In the kernels' types once, not at each of a photo's thousand rasters.
+            vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+            faces = np.ascontiguousarray(faces, dtype=np.int64)
             return dataclasses.replace(repo, outline_vertices=vertices, outline_faces=faces,
                                        outline_winding=mesh_winding(vertices, faces))
 

@@ -10,9 +10,8 @@ import numpy as np
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.edge_kernels import nearest_rotation, projected_similarity
 from rgb2cad.geometry.edges import MeshEdges, chance_agreement, edge_agreement, edge_evidence
-from rgb2cad.geometry.raster_kernels import coverage_iou
 from rgb2cad.geometry.region import region_agreement
-from rgb2cad.geometry.silhouette import silhouette_raster
+from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
 
@@ -34,8 +33,7 @@ def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj
         return 1.0
     if raster is None:
         raster = fit_raster(features, repo, cam_from_obj)
-    return coverage_iou(np.ascontiguousarray(raster, dtype=bool),
-                        np.ascontiguousarray(features.prob_map))
+    return soft_iou(cell_coverage(raster, features.prob_map.shape[0]), features.prob_map)
 
 
 def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
@@ -56,8 +54,8 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
     described = features.view_similarity[described_key]
     if not described.any():
         return 0.0
-    nearest = nearest_rotation(np.ascontiguousarray(cam_from_obj[:3, :3], dtype=np.float64),
-                               _view_rotations(features, repo), described)
+    nearest = nearest_rotation(cam_from_obj[:3, :3], repo.view_cam_from_obj[:, :3, :3],
+                               described)
     h, w = features.desc_map.shape[:2]
     key = (repo.object_id, nearest)
     if key not in features.view_similarity:
@@ -71,15 +69,6 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
                                  np.ascontiguousarray(features.K_crop, dtype=np.float64),
                                  features.input_size / w, h, w, similarity)
     return max(0.0, total / len(xyz))
-
-
-def _view_rotations(features: PhotoFeatures, repo: ObjectRepository) -> np.ndarray:
-    """(V, 3, 3) the repository views' rotations, contiguous, kept per photo and object."""
-    key = (repo.object_id, "rotations")
-    if key not in features.view_similarity:
-        features.view_similarity[key] = np.ascontiguousarray(
-            repo.view_cam_from_obj[:, :3, :3], dtype=np.float64)
-    return features.view_similarity[key]
 
 
 def pose_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
