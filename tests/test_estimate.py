@@ -419,6 +419,54 @@ def test_edge_templates_find_a_photo_turned_far_about_the_optical_axis(repo):
     assert np.degrees(geodesic_distance(out.cam_from_obj[:3, :3], true_pose[:3, :3])) > 30
 
 
+def test_the_compiled_edge_score_and_the_threads_change_nothing(repo):
+    """The edge search's score as one compiled call (score_kernels.edge_pose_score) equals
+    the Python functions it stands for (the edges' evidence, the silhouette's fit, the
+    region agreement) pose by pose, and the searches shared among two threads end where one
+    thread's do."""
+    from drawing import flat_shaded
+
+    from rgb2cad.geometry.edges import chance_agreement, edge_evidence
+    from rgb2cad.geometry.pose_search import moved_pose
+    from rgb2cad.pipeline.estimate import EstimateConfig, PhotoFeatures, scoring
+    from rgb2cad.pipeline.estimate.outline import OutlineCache
+    from rgb2cad.pipeline.estimate.solve import solve_hypotheses
+
+    chair, _, true_pose = _chair_turned(repo, 0.7, 0.35, [0.0, 0.0, 20.0])
+    K = K_256
+    photo = flat_shaded(chair.outline_vertices, chair.outline_faces, true_pose, K, 256)
+    ys, xs = np.nonzero(photo[..., 0] > 20)
+    features = PhotoFeatures(np.zeros((0, 2)), np.zeros((0, 4)), np.zeros(0), np.zeros(4),
+                             16.0, 0.0, _mask_of(chair, true_pose), K, 256, crop=photo,
+                             box=(xs.min(), ys.min(), xs.max(), ys.max()))
+    config = EstimateConfig()
+    outlines = OutlineCache()
+    fit = outlines.fit_repository(chair, config.verify.fit_faces)
+    edges = outlines.edges(chair, config.edges.faces, config.verify.fit_faces,
+                           config.edges.crease_deg)
+    tau = config.edges.tau_px[1]
+    compiled = scoring.edge_scorer(features, fit, edges, config, tau)
+    chance = chance_agreement(features.edge_field, tau)
+    rng = np.random.default_rng(3)
+    poses = [true_pose] + [moved_pose(true_pose, chair.xyz.mean(axis=0), int(rng.integers(6)),
+                                      rng.normal(0.0, 0.2), rng.normal(0.0, 0.05))
+                           for _ in range(12)]
+    scores = []
+    for pose in poses:
+        llr = edge_evidence(features.edge_field, edges, K, pose, scoring.hidden_edge_depth(fit),
+                            tau, chance, scoring._evidence_norm(features), *config.edges.show)
+        raster = scoring.fit_raster(features, fit, pose)
+        expected = (0.5 * (1.0 + np.tanh(0.5 * llr))
+                    * scoring.pose_fit(features, fit, pose, raster) ** config.edges.fit_power
+                    * scoring.region_fit(features, fit, pose, config, raster))
+        scores.append(compiled(pose))
+        assert scores[-1] == pytest.approx(expected, rel=1e-12, abs=1e-15)
+    assert scores[0] > 0.5 and min(scores) < 0.5 * scores[0]
+    one = solve_hypotheses(features, chair, [], K, config.replace(search__threads=1))
+    two = solve_hypotheses(features, chair, [], K, config.replace(search__threads=2))
+    assert np.array_equal(one.cam_from_obj, two.cam_from_obj) and one.score == two.score
+
+
 def test_of_a_catalogue_only_the_objects_in_doubt_are_searched(train_cache, tiny_run, repo,
                                                                tmp_path):
     from rgb2cad.model.checkpoint import load_model

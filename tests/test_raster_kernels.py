@@ -1,6 +1,7 @@
 """The compiled loops (geometry.raster_kernels, geometry.edge_kernels) against answers
 worked by hand."""
 
+import cv2
 import numpy as np
 
 from rgb2cad.geometry.edge_kernels import edge_samples, evidence_sum
@@ -127,3 +128,29 @@ def test_the_soft_iou_of_a_coverage_and_the_nearest_rotation_against_their_defin
     assert nearest_rotation(target, rotations, np.ones(3, bool)) == 2
     assert nearest_rotation(target, rotations, np.array([True, True, False])) == 1
     assert nearest_rotation(target, rotations, np.zeros(3, bool)) == -1
+
+
+def test_the_compiled_pose_refinement_recovers_a_pose_exactly_and_agrees_with_opencv():
+    """edge_kernels.refine_pose (edge ICP's least squares) from a pose 3 degrees and 2 cm
+    off: exact correspondences give the true pose back; noisy ones the minimum that
+    OpenCV's Levenberg-Marquardt finds."""
+    from rgb2cad.geometry.edge_kernels import refine_pose
+
+    rng = np.random.default_rng(2)
+    K = np.array([[300.0, 0.0, 128.0], [0.0, 310.0, 120.0], [0.0, 0.0, 1.0]])
+    points = rng.normal(size=(200, 3)) * 0.1
+    true = np.eye(4)
+    true[:3, :3] = cv2.Rodrigues(np.array([0.3, -1.2, 0.5]))[0]
+    true[:3, 3] = [0.02, -0.01, 1.0]
+    start = true.copy()
+    start[:3, :3] = cv2.Rodrigues(np.radians([2.0, -2.0, 1.0]))[0] @ true[:3, :3]
+    start[:3, 3] += [0.02, 0.01, -0.01]
+    seen = points @ true[:3, :3].T + true[:3, 3]
+    pixels = (seen @ K.T)[:, :2] / seen[:, 2:]
+    assert np.allclose(refine_pose(points, pixels, K, start), true, atol=1e-9)
+    noisy = pixels + rng.normal(size=pixels.shape)
+    rvec, tvec = cv2.solvePnPRefineLM(points, noisy, K, None,
+                                      cv2.Rodrigues(start[:3, :3])[0], start[:3, 3:].copy())
+    refined = refine_pose(points, noisy, K, start)
+    assert np.allclose(refined[:3, :3], cv2.Rodrigues(rvec)[0], atol=1e-7)
+    assert np.allclose(refined[:3, 3], tvec.ravel(), atol=1e-7)

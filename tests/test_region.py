@@ -65,3 +65,30 @@ def test_leave_one_out_puts_pure_noise_at_chance_and_keeps_a_real_split():
     assert abs(region_agreement(noise, disc, 3, leave_one_out=True) - 0.5) < 0.02
     bins = colour_bins(_photo(disc))
     assert region_agreement(bins, disc, 3, leave_one_out=True) > 0.99
+
+
+def test_the_compiled_rim_matches_opencvs_morphology_at_every_band_and_border():
+    """score_kernels.rim_agreement (the edge search's compiled region agreement) equals
+    region_agreement, whose bands come from OpenCV's erosion and dilation, on discs and
+    ellipses cut by the image's border and speckled with holes, for bands 0 to 5."""
+    import pytest
+
+    from rgb2cad.geometry.score_kernels import element_spans, rim_agreement
+
+    rng = np.random.default_rng(5)
+    rows, cols = np.mgrid[:96, :96]
+    for trial in range(60):
+        cy, cx = rng.uniform(-10, 106, 2)
+        a, b = rng.uniform(2, 40, 2)
+        mask = ((rows - cy) / a) ** 2 + ((cols - cx) / b) ** 2 < 1
+        mask ^= rng.uniform(size=mask.shape) < 0.03 * (trial % 2)
+        bins = colour_bins(_photo(mask, trial))
+        band = int(rng.integers(0, 6))
+        spans = element_spans(cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                        (2 * band + 1, 2 * band + 1)))
+        for own in (False, True):
+            assert rim_agreement(bins, mask.astype(np.uint8), band, spans, 16 ** 3,
+                                 float(own)) == region_agreement(bins, mask, band,
+                                                                 leave_one_out=own)
+    with pytest.raises(ValueError, match="one run"):
+        element_spans(np.array([[1, 0, 1], [1, 1, 1], [0, 1, 0]], np.uint8))

@@ -25,18 +25,18 @@ def edge_samples(ends: np.ndarray, adjacent: np.ndarray, crease: np.ndarray,
 
     Returns uv (S, 2), unit image directions of their edges (S, 2), camera-frame points
     (S, 3) and whether each lies on the contour (S,) bool."""
-    R = cam_from_obj[:3, :3]
-    t = cam_from_obj[:3, 3]
+    # A face looks towards the camera where (R n) . (R c + t) < 0, which is n . (c + R^T t)
+    # in the object's frame: R^T t once, then three products a face.
+    qx, qy, qz = 0.0, 0.0, 0.0
+    for r in range(3):
+        qx += cam_from_obj[r, 0] * cam_from_obj[r, 3]
+        qy += cam_from_obj[r, 1] * cam_from_obj[r, 3]
+        qz += cam_from_obj[r, 2] * cam_from_obj[r, 3]
     n_faces = normals.shape[0]
     towards = np.empty(n_faces, np.bool_)
     for f in range(n_faces):
-        dot = 0.0
-        for r in range(3):
-            nr = R[r, 0] * normals[f, 0] + R[r, 1] * normals[f, 1] + R[r, 2] * normals[f, 2]
-            cr = (R[r, 0] * centres[f, 0] + R[r, 1] * centres[f, 1] + R[r, 2] * centres[f, 2]
-                  + t[r])
-            dot += nr * cr
-        towards[f] = dot < 0.0
+        towards[f] = (normals[f, 0] * (centres[f, 0] + qx) + normals[f, 1] * (centres[f, 1] + qy)
+                      + normals[f, 2] * (centres[f, 2] + qz)) < 0.0
     n_edges = ends.shape[0]
     cam = np.empty((n_edges, 2, 3))
     uv = np.empty((n_edges, 2, 2))
@@ -47,7 +47,8 @@ def edge_samples(ends: np.ndarray, adjacent: np.ndarray, crease: np.ndarray,
         fa = towards[first]
         fb = towards[second] if second >= 0 else False
         contour[e] = fa != fb
-        if not (contour[e] or (crease[e] and (fa or fb))):
+        # Bitwise, not `and` / `or`: numba compiles those chains into costly branches.
+        if not (contour[e] | (crease[e] & (fa | fb))):
             continue
         for j in range(2):
             cam[e, j, 0], cam[e, j, 1], cam[e, j, 2] = transform_point(
@@ -79,10 +80,10 @@ def edge_samples(ends: np.ndarray, adjacent: np.ndarray, crease: np.ndarray,
                        + raster_from_image[0, 2])
             cv = round(raster_from_image[1, 0] * u + raster_from_image[1, 1] * v
                        + raster_from_image[1, 2])
-            if not (0 <= cu < zw and 0 <= cv < zh):
+            if not ((cu >= 0) & (cu < zw) & (cv >= 0) & (cv < zh)):
                 continue
             z_there = zbuf[cv, cu]
-            if z_there != 0.0 and pz > z_there + depth_tolerance:
+            if (z_there != 0.0) & (pz > z_there + depth_tolerance):
                 continue
             out_uv[s, 0], out_uv[s, 1] = u, v
             out_dir[s, 0], out_dir[s, 1] = du, dv
@@ -104,10 +105,10 @@ def projected_similarity(xyz: np.ndarray, cam_from_obj: np.ndarray, K: np.ndarra
         if z <= 0.0:
             continue
         u, v = pixel_of(K, x, y, z)
-        if not (np.isfinite(u) and np.isfinite(v)):
+        if not (math.isfinite(u) & math.isfinite(v)):
             continue
         col, row = math.floor(u / stride), math.floor(v / stride)
-        if 0 <= col < w and 0 <= row < h:
+        if (col >= 0) & (col < w) & (row >= 0) & (row < h):
             total += similarity[row * w + col, i]
     return total
 
@@ -127,7 +128,7 @@ def evidence_sum(uv: np.ndarray, direction: np.ndarray, contour: np.ndarray,
     for i in range(uv.shape[0]):
         u, v = round(uv[i, 0]), round(uv[i, 1])
         agree, c = 0.0, 0.1
-        if 0 <= u < w and 0 <= v < h:
+        if (u >= 0) & (u < w) & (v >= 0) & (v < h):
             cos = -direction[i, 1] * gradient[v, u, 0] + direction[i, 0] * gradient[v, u, 1]
             agree = closeness[v, u] * abs(cos)
             c = chance[v, u]
@@ -170,7 +171,7 @@ def score_templates(points: np.ndarray, normals: np.ndarray, angles: np.ndarray,
             for i in range(n_points):
                 col = round(x[i] * scale * fx + ox)
                 row = round(y[i] * scale * fy + oy)
-                if 0 <= col < w and 0 <= row < h:
+                if (col >= 0) & (col < w) & (row >= 0) & (row < h):
                     gx, gy = gradient[row, col, 0], gradient[row, col, 1]
                     nx, ny = normals[v, i, 0], normals[v, i, 1]
                     cos = c * (gx * nx + gy * ny) + s * (gy * nx - gx * ny)
@@ -196,3 +197,99 @@ def nearest_rotation(rotation: np.ndarray, rotations: np.ndarray, allowed: np.nd
         if trace > best_trace:
             best, best_trace = n, trace
     return best
+
+
+@njit(cache=True, nogil=True)
+def refine_pose(points: np.ndarray, pixels: np.ndarray, K: np.ndarray,
+                cam_from_obj: np.ndarray, iterations: int = 10) -> np.ndarray:
+    """cam_from_obj (4, 4) refined so that object points (N, 3) project onto pixels (N, 2)
+    through K (3, 3): Gauss-Newton on the squared reprojection error over a turn about the
+    camera's axes and a shift, each step halved until the error falls (at most 5 times), at
+    most `iterations` steps, stopping once a step moves a point by under 1e-6 px. The least
+    squares of OpenCV's solvePnPRefineLM, without its per-call overhead; edge ICP calls it
+    some hundred times a photo."""
+    pose = cam_from_obj.copy()
+    error = _reprojection_error(points, pixels, K, pose)
+    for _ in range(iterations):
+        normal = np.zeros((6, 6))
+        gradient = np.zeros(6)
+        jac = np.zeros((2, 6))
+        for i in range(points.shape[0]):
+            x, y, z = transform_point(pose, points[i, 0], points[i, 1], points[i, 2])
+            q0 = K[0, 0] * x + K[0, 1] * y + K[0, 2] * z
+            q1 = K[1, 0] * x + K[1, 1] * y + K[1, 2] * z
+            q2 = K[2, 0] * x + K[2, 1] * y + K[2, 2] * z
+            if q2 <= 1e-12:
+                continue
+            rx, ry = q0 / q2 - pixels[i, 0], q1 / q2 - pixels[i, 1]
+            # d(u, v)/d(camera point), then the point's motion: a turn w moves it by w x p'
+            # (p' the point less the translation), a shift d by d.
+            for a in range(3):
+                jac[0, 3 + a] = (K[0, a] * q2 - K[2, a] * q0) / (q2 * q2)
+                jac[1, 3 + a] = (K[1, a] * q2 - K[2, a] * q1) / (q2 * q2)
+            px, py, pz = x - pose[0, 3], y - pose[1, 3], z - pose[2, 3]
+            for row in range(2):
+                gx, gy, gz = jac[row, 3], jac[row, 4], jac[row, 5]
+                jac[row, 0] = gz * py - gy * pz
+                jac[row, 1] = gx * pz - gz * px
+                jac[row, 2] = gy * px - gx * py
+            for a in range(6):
+                gradient[a] += jac[0, a] * rx + jac[1, a] * ry
+                for b in range(6):
+                    normal[a, b] += jac[0, a] * jac[0, b] + jac[1, a] * jac[1, b]
+        for a in range(6):
+            normal[a, a] += 1e-9 * (1.0 + normal[a, a])
+        step = -np.linalg.solve(normal, gradient)
+        for _halving in range(6):
+            moved = _moved(pose, step)
+            moved_error = _reprojection_error(points, pixels, K, moved)
+            if moved_error <= error:
+                break
+            step = 0.5 * step
+        if moved_error > error:
+            break
+        shift = math.sqrt(max(error - moved_error, 0.0) / max(points.shape[0], 1))
+        pose, error = moved, moved_error
+        if shift < 1e-6:
+            break
+    return pose
+
+
+@njit(cache=True, nogil=True)
+def _moved(pose: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """pose (4, 4) turned by the rotation vector step[:3] (camera frame, about its origin)
+    and shifted by step[3:]."""
+    wx, wy, wz = step[0], step[1], step[2]
+    angle = math.sqrt(wx * wx + wy * wy + wz * wz)
+    turn = np.eye(3)
+    if angle > 1e-15:
+        kx, ky, kz = wx / angle, wy / angle, wz / angle
+        c, s = math.cos(angle), math.sin(angle)
+        v = 1.0 - c
+        turn[0, 0], turn[0, 1], turn[0, 2] = (c + kx * kx * v, kx * ky * v - kz * s,
+                                              kx * kz * v + ky * s)
+        turn[1, 0], turn[1, 1], turn[1, 2] = (ky * kx * v + kz * s, c + ky * ky * v,
+                                              ky * kz * v - kx * s)
+        turn[2, 0], turn[2, 1], turn[2, 2] = (kz * kx * v - ky * s, kz * ky * v + kx * s,
+                                              c + kz * kz * v)
+    out = np.eye(4)
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = turn[r, 0] * pose[0, c] + turn[r, 1] * pose[1, c] + turn[r, 2] * pose[2, c]
+        out[r, 3] = pose[r, 3] + step[3 + r]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _reprojection_error(points: np.ndarray, pixels: np.ndarray, K: np.ndarray,
+                        pose: np.ndarray) -> float:
+    """The sum of squared reprojection errors, px^2, of points (N, 3) at pixels (N, 2); inf
+    where a point lies behind the camera."""
+    total = 0.0
+    for i in range(points.shape[0]):
+        x, y, z = transform_point(pose, points[i, 0], points[i, 1], points[i, 2])
+        if z <= 1e-12:
+            return np.inf
+        u, v = pixel_of(K, x, y, z)
+        total += (u - pixels[i, 0]) ** 2 + (v - pixels[i, 1]) ** 2
+    return total

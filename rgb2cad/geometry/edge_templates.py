@@ -14,6 +14,7 @@ on the photo's edges (the agreement of geometry.edges). No training is needed.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -116,18 +117,31 @@ class TemplateMatch:
 
 def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
                     box: tuple[float, float, float, float], rolls: int = 36,
-                    tau_px: float = 4.0, count: int = 8) -> list[TemplateMatch]:
+                    tau_px: float = 4.0, count: int = 8,
+                    threads: int = 1) -> list[TemplateMatch]:
     """The `count` best templates (each view at `rolls` turns about the optical axis) on a
     photo's edges (geometry.edges.EdgeField, intrinsics K (3, 3)), each scaled and moved so
     that the box of its points fills the photo's object `box` (x0, y0, x1, y1, px) along
     the axis that the box fills more (the other may be cut by an occluder). The score is
     edge_agreement's: exp(-d^2 / 2 tau^2) x |cos| between the edge's normal and the photo's
     gradient, averaged over the template's points. At most one match per view (scored by
-    a compiled loop, raster_kernels.score_templates)."""
+    a compiled loop, edge_kernels.score_templates, which holds no lock: `threads` threads
+    score a share of the views each)."""
     angles = np.arange(rolls) * 2 * np.pi / rolls
-    score, scale, offset = score_templates(
-        templates.points, templates.normals, angles, np.asarray(box, np.float64),
-        float(K[0, 0]), float(K[1, 1]), field.closeness(float(tau_px)), field.gradient)
+    closeness = field.closeness(float(tau_px))
+    shares = np.array_split(np.arange(len(templates.points)), max(1, threads))
+
+    def scored(views: np.ndarray):
+        return score_templates(templates.points[views], templates.normals[views], angles,
+                               np.asarray(box, np.float64), float(K[0, 0]), float(K[1, 1]),
+                               closeness, field.gradient)
+
+    if len(shares) == 1:
+        parts = [scored(shares[0])]
+    else:
+        with ThreadPoolExecutor(len(shares)) as pool:
+            parts = list(pool.map(scored, shares))
+    score, scale, offset = (np.concatenate(arrays) for arrays in zip(*parts, strict=True))
     score = np.where(templates.valid[:, None], score, 0.0)
     best_roll = score.argmax(axis=1)
     per_view = score[np.arange(len(score)), best_roll]

@@ -20,9 +20,12 @@ import numpy as np
 
 from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.depth_raster import depth_map
-from rgb2cad.geometry.edge_kernels import edge_samples, evidence_sum
+from rgb2cad.geometry.edge_kernels import edge_samples, evidence_sum, refine_pose
 from rgb2cad.geometry.raster_kernels import min_depth
 from rgb2cad.geometry.silhouette import mesh_winding
+
+EDGE_STEP_PX = 2.0  # visible_edge_samples' default spacing of the edge points, px
+EDGE_RASTER_SCALE = 4  # ...and of its visibility z-buffer: a quarter of the image's side
 
 
 @dataclass(frozen=True)
@@ -111,8 +114,8 @@ def photo_edge_field(rgb: np.ndarray, low: float = 30.0, high: float = 90.0,
 
 
 def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray, size: int,
-                         depth_tolerance: float, step_px: float = 2.0,
-                         raster_scale: int = 4, with_points: bool = False,
+                         depth_tolerance: float, step_px: float = EDGE_STEP_PX,
+                         raster_scale: int = EDGE_RASTER_SCALE, with_points: bool = False,
                          with_contour: bool = False):
     """Points along the model's visible contour and crease edges at a pose, in the image
     (side `size` px, intrinsics K (3, 3)), every step_px.
@@ -226,8 +229,8 @@ def align_edges(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj:
     photo's edges. Each iteration pairs every point with the nearest photo edge pixel within
     a radius (start_px shrinking to end_px) whose gradient is within acos(min_cos) of the
     edge's normal, moves it along that normal onto the photo edge's line (no sliding along
-    the edge), and refines the pose on those pairs (Levenberg-Marquardt); with fewer than 6
-    pairs it stops."""
+    the edge), and refines the pose on those pairs (least squares, edge_kernels.refine_pose);
+    with fewer than 6 pairs it stops."""
     size = field.distance.shape[0]
     pose = cam_from_obj.copy()
     for k in range(iterations):
@@ -242,12 +245,9 @@ def align_edges(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj:
         offset = ((near[keep] - uv[keep]) * normal[keep]).sum(axis=1, keepdims=True)
         target = uv[keep] + offset * normal[keep]
         obj = (points[keep] - pose[:3, 3]) @ pose[:3, :3]  # camera -> object frame
-        rvec = cv2.Rodrigues(pose[:3, :3])[0]
-        tvec = pose[:3, 3].reshape(3, 1).copy()
-        rvec, tvec = cv2.solvePnPRefineLM(obj.astype(np.float64), target.astype(np.float64),
-                                          K.astype(np.float64), None, rvec, tvec)
-        new = np.eye(4)
-        new[:3, :3], new[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+        new = refine_pose(np.ascontiguousarray(obj, dtype=np.float64),
+                          np.ascontiguousarray(target, dtype=np.float64),
+                          np.ascontiguousarray(K, dtype=np.float64), pose.astype(np.float64))
         if not np.isfinite(new).all() or new[2, 3] <= 0:
             break
         pose = new

@@ -20,7 +20,9 @@ from numba import njit
 def _span(lo: float, hi: float, n: int) -> tuple[int, int]:
     """The pixel indices first..last (clipped to 0..n-1) whose centres lie in [lo, hi];
     first > last where none does (or either bound is not finite)."""
-    if not (np.isfinite(lo) and np.isfinite(hi)):
+    # `&`, not `and`: numba compiles a chain of `and` into branches that cost more than
+    # the rest of a face's work.
+    if not (math.isfinite(lo) & math.isfinite(hi)):
         return 1, 0
     return int(np.ceil(max(lo, 0.0))), int(np.floor(min(hi, n - 1.0)))
 
@@ -40,17 +42,17 @@ def fill_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, mask: np.ndarray
         seen, ax, ay, bx, by, cx, cy = _corners(uv, z, faces, f)
         if not seen:
             continue
-        x0, x1 = _span(min(ax, bx, cx) - grow, max(ax, bx, cx) + grow, w)
-        y0, y1 = _span(min(ay, by, cy) - grow, max(ay, by, cy) + grow, h)
-        if x0 > x1 or y0 > y1:
-            continue
         area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
         if area2 * front_sign < -1e-12:  # a back face of a closed mesh
+            continue
+        x0, x1 = _span(min(ax, bx, cx) - grow, max(ax, bx, cx) + grow, w)
+        y0, y1 = _span(min(ay, by, cy) - grow, max(ay, by, cy) + grow, h)
+        if (x0 > x1) | (y0 > y1):
             continue
         if abs(area2) <= 1e-12:
             for px, py in ((ax, ay), (bx, by), (cx, cy)):
                 u, v = round(px), round(py)
-                if 0 <= u < w and 0 <= v < h:
+                if (u >= 0) & (u < w) & (v >= 0) & (v < h):
                     mask[v, u] = 1
             continue
         if area2 < 0:  # inside is then where every edge's distance is positive
@@ -75,7 +77,7 @@ def _corners(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, f: int):
     """(seen, ax, ay, bx, by, cx, cy): face f's image corners, and whether all three lie in
     front of the camera (z > 1e-9)."""
     i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-    seen = z[i] > 1e-9 and z[j] > 1e-9 and z[k] > 1e-9
+    seen = min(z[i], z[j], z[k]) > 1e-9  # (`and` would branch; see _span)
     return seen, uv[i, 0], uv[i, 1], uv[j, 0], uv[j, 1], uv[k, 0], uv[k, 1]
 
 
@@ -111,7 +113,9 @@ def z_buffer_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, depth: np.nd
     for f in range(faces.shape[0]):
         seen, ax, ay, bx, by, cx, cy = _corners(uv, z, faces, f)
         area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        if not seen or abs(area) <= 1e-12 or area * front_sign < 0:
+        if not seen:
+            continue
+        if (abs(area) <= 1e-12) | (area * front_sign < 0):
             continue
         iz0, iz1, iz2 = 1.0 / z[faces[f, 0]], 1.0 / z[faces[f, 1]], 1.0 / z[faces[f, 2]]
         x0, x1 = _span(min(ax, bx, cx), max(ax, bx, cx), w)
@@ -121,9 +125,10 @@ def z_buffer_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, depth: np.nd
                 w0 = ((bx - x) * (cy - y) - (by - y) * (cx - x)) / area
                 w1 = ((cx - x) * (ay - y) - (cy - y) * (ax - x)) / area
                 w2 = 1.0 - w0 - w1
-                if w0 >= -1e-9 and w1 >= -1e-9 and w2 >= -1e-9:
+                if min(w0, w1, w2) >= -1e-9:
                     zz = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
-                    if depth[y, x] == 0.0 or zz < depth[y, x]:
+                    old = depth[y, x]
+                    if (old == 0.0) | (zz < old):
                         depth[y, x] = zz
 
 

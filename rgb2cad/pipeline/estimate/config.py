@@ -61,6 +61,10 @@ class SearchConfig:
     # 50 scored the LM-O development set as 150 did, in a third of the fits
     # (docs/benchmarks.md).
     evaluations: int = 50
+    # Threads that share the searches from several starts (each start's search is
+    # independent, its scores compiled and lock-free, so the result does not depend on
+    # it); 0: torch's thread count, which `--workers` sets to the cores per worker.
+    threads: int = 0
 
 
 @dataclass(frozen=True)

@@ -92,13 +92,14 @@ def _solve_candidates(features: PhotoFeatures, matched: list, K: np.ndarray,
             or doubt <= 0):
         results = [solve_object(features, m, K, config, outlines) for m in matched]
         return sorted(results, key=lambda r: (r.ok, r.score), reverse=True)
-    cheap = [solve_object(features, m, K, config.replace(search__candidates=0), outlines)
+    solved: dict = {}  # the PnP candidates of the cheap solve, which the search reuses
+    cheap = [solve_object(features, m, K, config.replace(search__candidates=0), outlines, solved)
              for m in matched]
     top = max((r.score for r in cheap if r.ok), default=None)
     searched, rest = [], []
     for m, r in zip(matched, cheap, strict=True):
         if top is not None and r.ok and r.score >= doubt * top:
-            searched.append(solve_object(features, m, K, config, outlines))
+            searched.append(solve_object(features, m, K, config, outlines, solved))
             searched[-1].seconds_pnp += r.seconds_pnp
         else:
             rest.append(r)

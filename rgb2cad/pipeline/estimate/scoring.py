@@ -5,12 +5,22 @@ against the photo's colours. Each score is a pose (4, 4) cam_from_obj in the cro
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from rgb2cad.cache.repository import ObjectRepository
+from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.edge_kernels import nearest_rotation, projected_similarity
-from rgb2cad.geometry.edges import MeshEdges, chance_agreement, edge_agreement, edge_evidence
+from rgb2cad.geometry.edges import (
+    EDGE_RASTER_SCALE,
+    EDGE_STEP_PX,
+    MeshEdges,
+    chance_agreement,
+    edge_agreement,
+    edge_evidence,
+)
 from rgb2cad.geometry.region import region_agreement
+from rgb2cad.geometry.score_kernels import edge_pose_score, element_spans, silhouette_iou
 from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
@@ -31,8 +41,14 @@ def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj
     photo's keypoint map (cells); 1 where there is no map or no outline mesh."""
     if features.prob_map is None or len(repo.outline_faces) == 0:
         return 1.0
-    if raster is None:
-        raster = fit_raster(features, repo, cam_from_obj)
+    if raster is None:  # one compiled call (the fit search asks some hundred times a photo)
+        side = features.fit_side
+        return float(silhouette_iou(
+            np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+            np.ascontiguousarray(repo.outline_vertices, dtype=np.float64),
+            np.ascontiguousarray(repo.outline_faces, dtype=np.int64), -int(repo.outline_winding),
+            scale_crop_matrix(0.0, 0.0, features.input_size, side) @ features.K_crop, side,
+            np.ascontiguousarray(features.prob_map)))
     return soft_iou(cell_coverage(raster, features.prob_map.shape[0]), features.prob_map)
 
 
@@ -155,11 +171,55 @@ def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
             return 0.5 * (1.0 + np.tanh(0.5 * llr))  # the logistic, without overflow
     power = config.edges.fit_power
     drawn = features.prob_map is not None and len(repo.outline_faces) > 0
+    if config.edges.score != "mean" and drawn and region_applies(features, repo, config):
+        return _compiled_edge_scorer(features, repo, edges, config, tau_px)
 
     def score(pose):
         # One silhouette serves the fit's cells and the region's rim.
         raster = fit_raster(features, repo, pose) if drawn else None
         return (agreement(pose) * pose_fit(features, repo, pose, raster) ** power
                 * region_fit(features, repo, pose, config, raster))
+
+    return score
+
+
+def _compiled_edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
+                          config: EstimateConfig, tau_px: float):
+    """edge_scorer's evidence score as one compiled call a pose
+    (geometry.score_kernels.edge_pose_score; the descriptor fit stays in Python, which
+    keeps its per-view similarities), the arrays it reads gathered once."""
+    field = features.edge_field
+    size = field.distance.shape[0]  # the edge field's side, as edge_evidence's
+    side = features.fit_side
+    zside = max(1, size // EDGE_RASTER_SCALE)
+    band = config.region.band_px
+    element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
+    K = np.ascontiguousarray(features.K_crop, dtype=np.float64)
+    raster_from_image = scale_crop_matrix(0.0, 0.0, size, zside)
+    f64, i64 = np.float64, np.int64
+    fixed = (
+        np.ascontiguousarray(repo.outline_vertices, f64),
+        np.ascontiguousarray(repo.outline_faces, i64), -int(repo.outline_winding),
+        scale_crop_matrix(0.0, 0.0, features.input_size, side) @ K, side,
+        np.ascontiguousarray(features.prob_map),
+        np.ascontiguousarray(features.colour_bins, i64), band, element_spans(element),
+        16 ** 3,
+        np.ascontiguousarray(edges.ends.reshape(-1, 3), f64),
+        np.ascontiguousarray(edges.ends, f64), np.ascontiguousarray(edges.faces, i64),
+        np.ascontiguousarray(edges.crease), np.ascontiguousarray(edges.normals, f64),
+        np.ascontiguousarray(edges.centres, f64),
+        np.ascontiguousarray(edges.vertices, f64), np.ascontiguousarray(edges.triangles, i64),
+        -int(edges.winding), K, raster_from_image @ K, zside, raster_from_image,
+        EDGE_STEP_PX, float(hidden_edge_depth(repo)),
+        field.closeness(float(tau_px)), np.ascontiguousarray(field.gradient),
+        np.ascontiguousarray(chance_agreement(field, tau_px)),
+        float(config.edges.show[0]), float(config.edges.show[1]),
+        float(_evidence_norm(features)))
+    power, region_power = float(config.edges.fit_power), float(config.region.power)
+
+    def score(pose):
+        pose = np.ascontiguousarray(pose, dtype=np.float64)
+        return float(edge_pose_score(pose, *fixed, descriptor_fit(features, repo, pose),
+                                     power, region_power))
 
     return score

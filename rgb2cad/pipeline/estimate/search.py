@@ -3,9 +3,12 @@ templates, refined for the fit, then for the edges and the region (scoring)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.edge_templates import match_templates, template_pose
@@ -26,6 +29,19 @@ class Candidate:
     fit: float
     q: np.ndarray | None = None  # (M,) the PnP's query indices; None for searched poses
     inliers: np.ndarray | None = None  # (I,) indices into q
+
+
+def search_threads(config: EstimateConfig) -> int:
+    """The threads of the searches: SearchConfig.threads, 0 meaning torch's."""
+    return config.search.threads or torch.get_num_threads()
+
+
+def in_threads(function: Callable, items: Sequence, threads: int) -> list:
+    """[function(x) for x in items], shared among up to `threads` threads (in order)."""
+    if threads <= 1 or len(items) <= 1:
+        return [function(x) for x in items]
+    with ThreadPoolExecutor(min(threads, len(items))) as pool:
+        return list(pool.map(function, items))
 
 
 def distinct_candidates(candidates: list[Candidate], count: int,
@@ -76,7 +92,8 @@ def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
                                    settings.views, settings.points, config.edges.crease_deg)
     # Neighbouring views match alike: take more, and keep the distinct ones.
     found = match_templates(features.edge_field, templates, features.K_crop, features.box,
-                            settings.rolls, config.edges.tau_px[0], 4 * settings.candidates)
+                            settings.rolls, config.edges.tau_px[0], 4 * settings.candidates,
+                            search_threads(config))
     found = [Candidate(template_pose(templates, m, features.K_crop), m.score) for m in found]
     if config.region.rank_templates:
         for c in found:
@@ -100,15 +117,20 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
             features, repo, c.cam_from_obj, config))
     pool = distinct_candidates(candidates, settings.candidates)
     pool = distinct_candidates(pool + list(templated), len(pool) + len(templated))
-    starts = [c.cam_from_obj for c in pool]
-    if settings.icp > 0:
-        starts = [align_edges(features.edge_field, edges, features.K_crop, p,
-                              hidden_edge_depth(repo), settings.icp) for p in starts]
-    found = [local_search(broad, p, centre, settings.evaluations)[:2] for p in starts]
-    found.sort(key=lambda pose_score: pose_score[1], reverse=True)
-    refined = []
-    for pose, _ in found[:settings.keep]:
-        pose, score, _ = local_search(sharp, pose, centre, settings.refine_evaluations,
+    threads = search_threads(config)
+
+    def aligned_and_searched(pose):
+        if settings.icp > 0:
+            pose = align_edges(features.edge_field, edges, features.K_crop, pose,
+                               hidden_edge_depth(repo), settings.icp)
+        return local_search(broad, pose, centre, settings.evaluations)[:2]
+
+    def refined(pose_score):
+        pose, score, _ = local_search(sharp, pose_score[0], centre,
+                                      settings.refine_evaluations,
                                       angle=np.radians(5.0), shift=0.01)
-        refined.append(Candidate(pose, score))
-    return refined
+        return Candidate(pose, score)
+
+    found = in_threads(aligned_and_searched, [c.cam_from_obj for c in pool], threads)
+    found.sort(key=lambda pose_score: pose_score[1], reverse=True)
+    return in_threads(refined, found[:settings.keep], threads)

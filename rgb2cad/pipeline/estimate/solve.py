@@ -19,7 +19,9 @@ from rgb2cad.pipeline.estimate.scoring import pose_fit
 from rgb2cad.pipeline.estimate.search import (
     Candidate,
     edge_search,
+    in_threads,
     placed_view_poses,
+    search_threads,
     template_candidates,
 )
 
@@ -46,34 +48,45 @@ def _pnp_candidates(features: PhotoFeatures, repo: ObjectRepository,
     """RANSAC + PnP on each hypothesis (the first with `iterations`, the others with
     `hypothesis_iterations`): the poses found, with their fit, and why the others failed."""
     matching = config.matching
-    candidates, reasons = [], []
-    for k, (q, r) in enumerate(hypotheses):
+
+    def solved(k: int):
+        q, r = hypotheses[k]
         iterations = matching.iterations if k == 0 else matching.hypothesis_iterations
         result = solve_pnp_ransac(repo.xyz[r], features.pixels[q], K,
                                   matching.threshold_cells * features.cell_px, iterations,
                                   matching.min_inliers, matching.refine)
         if not result.ok:
-            reasons.append(result.reason)
-            continue
+            return result.reason
         fit = pose_fit(features, repo, result.cam_from_obj) if config.verify.enabled else 1.0
-        candidates.append(Candidate(result.cam_from_obj, fit, q, result.inliers))
-    return candidates, reasons
+        return Candidate(result.cam_from_obj, fit, q, result.inliers)
+
+    # USAC's seed is fixed, so the threads find what one would (OpenCV holds no lock).
+    outcomes = in_threads(solved, range(len(hypotheses)), search_threads(config))
+    return ([o for o in outcomes if isinstance(o, Candidate)],
+            [o for o in outcomes if isinstance(o, str)])
 
 
 def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
                      hypotheses: list[Hypothesis], K: np.ndarray, config: EstimateConfig,
-                     outlines: OutlineCache | None = None) -> ObjectPose:
+                     outlines: OutlineCache | None = None,
+                     solved: dict | None = None) -> ObjectPose:
     """RANSAC + PnP on each (query, repository) hypothesis; with verify, the pose search
     (SearchConfig) adds its candidates, and on a colour photo the edge search (with the edge
     templates' candidates) replaces them by its refined ones. The winner: with verify the
     best fit (pose_fit, or the edge search's score after it), else the most inliers; ties go
     to the most inliers. A searched pose's inliers are those of all hypotheses' matches that
-    it reprojects within the RANSAC threshold."""
+    it reprojects within the RANSAC threshold. `solved` keeps the PnP candidates per object
+    id between a catalogue's cheap solve and its search (the same hypotheses and settings)."""
     outlines = outlines or OutlineCache()
     full_outline = repo
     repo = outlines.fit_repository(repo, config.verify.fit_faces)
     verify = config.verify.enabled
-    candidates, reasons = _pnp_candidates(features, repo, hypotheses, K, config)
+    if solved is not None and repo.object_id in solved:
+        candidates, reasons = (list(found) for found in solved[repo.object_id])
+    else:
+        candidates, reasons = _pnp_candidates(features, repo, hypotheses, K, config)
+        if solved is not None:
+            solved[repo.object_id] = (list(candidates), list(reasons))
     searching = (verify and config.search.candidates > 0
                  and features.prob_map is not None and len(repo.outline_faces) > 0)
     centre = outline_centre(repo)
@@ -86,10 +99,14 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
         candidates += [Candidate(p, pose_fit(features, repo, p))
                        for p in placed_view_poses(features, repo, centre)]
         candidates.sort(key=key, reverse=True)
-        for start in candidates[:config.search.candidates]:
+
+        def searched(start: Candidate) -> Candidate:
             pose, fit, _ = local_search(lambda p: pose_fit(features, repo, p),
                                         start.cam_from_obj, centre, config.search.evaluations)
-            candidates.append(Candidate(pose, fit))
+            return Candidate(pose, fit)
+
+        candidates += in_threads(searched, candidates[:config.search.candidates],
+                                 search_threads(config))
     if searching and config.edges.candidates > 0 and features.edge_field is not None:
         candidates.sort(key=key, reverse=True)
         edges = outlines.edges(full_outline, config.edges.faces, config.verify.fit_faces,
@@ -112,14 +129,15 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
 
 
 def solve_object(features: PhotoFeatures, matched: Matches, K: np.ndarray,
-                 config: EstimateConfig, outlines: OutlineCache) -> ObjectPose:
+                 config: EstimateConfig, outlines: OutlineCache,
+                 solved: dict | None = None) -> ObjectPose:
     """Pose of one object: its voted views' matches and its view hypotheses solved and
-    verified (solve_hypotheses), with the stage timings."""
+    verified (solve_hypotheses, `solved` as its), with the stage timings."""
     t0 = time.perf_counter()
     hypotheses = [(matched.q, matched.r),
                   *view_hypotheses(features, matched, config.matching)]
     t1 = time.perf_counter()
-    out = solve_hypotheses(features, matched.repo, hypotheses, K, config, outlines)
+    out = solve_hypotheses(features, matched.repo, hypotheses, K, config, outlines, solved)
     out.seconds_matching = matched.seconds + t1 - t0
     out.seconds_pnp = time.perf_counter() - t1
     return out
