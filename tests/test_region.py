@@ -67,13 +67,34 @@ def test_leave_one_out_puts_pure_noise_at_chance_and_keeps_a_real_split():
     assert region_agreement(bins, disc, 3, leave_one_out=True) > 0.99
 
 
+def _opencv_region(bins: np.ndarray, mask: np.ndarray, band_px: int, own: bool) -> float:
+    """region_agreement's score with its bands from OpenCV's erosion (outside the window
+    counting empty) and dilation, in the window band_px + 1 beyond the silhouette's box."""
+    from rgb2cad.geometry.raster_kernels import split_agreement
+
+    ys, xs = np.nonzero(mask)
+    if len(ys) < 10:
+        return 0.0
+    h, w = mask.shape
+    y0, y1 = max(ys.min() - band_px - 1, 0), min(ys.max() + band_px + 2, h)
+    x0, x1 = max(xs.min() - band_px - 1, 0), min(xs.max() + band_px + 2, w)
+    m = np.ascontiguousarray(mask[y0:y1, x0:x1], dtype=np.uint8)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band_px + 1, 2 * band_px + 1))
+    inside = m.astype(bool)
+    inner = inside & ~cv2.erode(m, kernel, borderType=cv2.BORDER_CONSTANT,
+                                borderValue=0).astype(bool)
+    outer = cv2.dilate(m, kernel).astype(bool) & ~inside
+    return float(split_agreement(np.ascontiguousarray(bins[y0:y1, x0:x1]), inner, outer,
+                                 16 ** 3, float(own)))
+
+
 def test_the_compiled_rim_matches_opencvs_morphology_at_every_band_and_border():
-    """score_kernels.rim_agreement (the edge search's compiled region agreement) equals
-    region_agreement, whose bands come from OpenCV's erosion and dilation, on discs and
-    ellipses cut by the image's border and speckled with holes, for bands 0 to 5."""
+    """region_agreement's compiled bands (raster_kernels.rim_agreement) equal those of
+    OpenCV's erosion and dilation, on discs and ellipses cut by the image's border and
+    speckled with holes, for bands 0 to 5."""
     import pytest
 
-    from rgb2cad.geometry.score_kernels import element_spans, rim_agreement
+    from rgb2cad.geometry.region import element_spans
 
     rng = np.random.default_rng(5)
     rows, cols = np.mgrid[:96, :96]
@@ -84,11 +105,8 @@ def test_the_compiled_rim_matches_opencvs_morphology_at_every_band_and_border():
         mask ^= rng.uniform(size=mask.shape) < 0.03 * (trial % 2)
         bins = colour_bins(_photo(mask, trial))
         band = int(rng.integers(0, 6))
-        spans = element_spans(cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
-                                                        (2 * band + 1, 2 * band + 1)))
         for own in (False, True):
-            assert rim_agreement(bins, mask.astype(np.uint8), band, spans, 16 ** 3,
-                                 float(own)) == region_agreement(bins, mask, band,
-                                                                 leave_one_out=own)
+            assert region_agreement(bins, mask, band, leave_one_out=own) == _opencv_region(
+                bins, mask, band, own)
     with pytest.raises(ValueError, match="one run"):
         element_spans(np.array([[1, 0, 1], [1, 1, 1], [0, 1, 0]], np.uint8))

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rgb2cad.geometry.raster_kernels import project_vertices, z_buffer_mesh
+from rgb2cad.geometry.raster_kernels import depth_of
 
 
 def depth_map(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, cam_from_obj: np.ndarray,
@@ -20,11 +20,7 @@ def depth_map(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, cam_from_o
     and the translation. winding (geometry.silhouette.mesh_winding) 1 or -1 skips the back
     faces of a closed mesh, which lie behind its front faces.
     """
-    depth = np.zeros((height, width))
-    if len(faces) == 0:
-        return depth
-    uv, z = project_vertices(np.ascontiguousarray(vertices, dtype=np.float64),
-                             np.ascontiguousarray(K, dtype=np.float64),
-                             np.ascontiguousarray(cam_from_obj, dtype=np.float64))
-    z_buffer_mesh(uv, z, np.ascontiguousarray(faces, dtype=np.int64), depth, -int(winding))
-    return depth
+    return depth_of(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                    np.ascontiguousarray(vertices, dtype=np.float64),
+                    np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3), -int(winding),
+                    np.ascontiguousarray(K, dtype=np.float64), height, width)

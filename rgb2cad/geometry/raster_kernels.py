@@ -238,6 +238,99 @@ def split_agreement(bins: np.ndarray, inner: np.ndarray, outer: np.ndarray, n_bi
     return 0.5 * (inside_right / n_in + outside_right / n_out)
 
 
+_FAR = 1 << 40  # a distance beyond any window
+
+
+@njit(cache=True, nogil=True)
+def _row_distances(window: np.ndarray, want: bool, off_counts: bool):
+    """(left, right) (h, w) int64: how many columns to the left (right) of each pixel of
+    window (h, w) bool the nearest pixel of its row that is `want` lies (0: itself); with
+    off_counts, the columns beyond the window count as `want`, else as never."""
+    h, w = window.shape
+    left = np.empty((h, w), np.int64)
+    right = np.empty((h, w), np.int64)
+    for y in range(h):
+        last = -1 if off_counts else -_FAR
+        for x in range(w):
+            if window[y, x] == want:
+                last = x
+            left[y, x] = x - last
+        following = w if off_counts else w + _FAR
+        for x in range(w - 1, -1, -1):
+            if window[y, x] == want:
+                following = x
+            right[y, x] = following - x
+    return left, right
+
+
+@njit(cache=True, nogil=True)
+def rim_agreement(bins: np.ndarray, mask: np.ndarray, band_px: int, spans: np.ndarray,
+                  n_bins: int, own: float) -> float:
+    """geometry.region.region_agreement's score of colour bins (H, W) and a silhouette
+    (H, W) uint8, its band the structuring element of `spans` (region.element_spans of
+    OpenCV's ellipse of side 2 band_px + 1): in a window band_px + 1 beyond the
+    silhouette's box, the pixels inside whose element holds a pixel outside (OpenCV's
+    erosion, outside the window counting empty) and those outside whose element holds one
+    inside (dilation), then split_agreement; 0 for a silhouette of fewer than 10 pixels.
+    Each element row is tested by the distance to the nearest such pixel of that row
+    (_row_distances), a few comparisons a pixel."""
+    count, ys0, ys1, xs0, xs1 = mask_box(mask)
+    if count < 10:
+        return 0.0
+    h, w = mask.shape
+    # The band lies within band_px of the silhouette's box: work on that window only.
+    y0, y1 = max(ys0 - band_px - 1, 0), min(ys1 + band_px + 2, h)
+    x0, x1 = max(xs0 - band_px - 1, 0), min(xs1 + band_px + 2, w)
+    window = mask[y0:y1, x0:x1] != 0
+    wh, ww = window.shape
+    out_left, out_right = _row_distances(window, False, True)
+    in_left, in_right = _row_distances(window, True, False)
+    inner = np.zeros((wh, ww), np.bool_)
+    outer = np.zeros((wh, ww), np.bool_)
+    r = spans.shape[0] // 2
+    for y in range(wh):
+        for x in range(ww):
+            inside = window[y, x]
+            hit = False
+            for k in range(spans.shape[0]):
+                row = y + k - r
+                reach_left, reach_right = -spans[k, 0], spans[k, 1]
+                if (row < 0) | (row >= wh):
+                    hit = hit | inside  # rows off the window are empty
+                elif inside:
+                    hit = hit | (out_left[row, x] <= reach_left) | (out_right[row, x]
+                                                                     <= reach_right)
+                else:
+                    hit = hit | (in_left[row, x] <= reach_left) | (in_right[row, x]
+                                                                   <= reach_right)
+            inner[y, x] = inside & hit
+            outer[y, x] = (not inside) & hit
+    return split_agreement(bins[y0:y1, x0:x1], inner, outer, n_bins, own)
+
+
+@njit(cache=True, nogil=True)
+def depth_of(pose: np.ndarray, vertices: np.ndarray, faces: np.ndarray, front_sign: int,
+             K: np.ndarray, height: int, width: int) -> np.ndarray:
+    """geometry.depth_raster.depth_map's z-depth (H, W) of a mesh (V, 3), (F, 3) at a pose
+    (4, 4) through K (3, 3), 0 where nothing is seen; front_sign as z_buffer_mesh's."""
+    depth = np.zeros((height, width))
+    uv, z = project_vertices(vertices, K, pose)
+    z_buffer_mesh(uv, z, faces, depth, front_sign)
+    return depth
+
+
+@njit(cache=True, nogil=True)
+def silhouette_of(pose: np.ndarray, vertices: np.ndarray, faces: np.ndarray, front_sign: int,
+                  K: np.ndarray, side: int) -> np.ndarray:
+    """geometry.silhouette.silhouette_raster's mask (side, side) uint8 of a mesh (V, 3),
+    (F, 3) at a pose (4, 4) through K (3, 3) of the raster, front_sign as fill_mesh's."""
+    mask = np.zeros((side, side), np.uint8)
+    if min_depth(vertices, pose) > 0:
+        uv, z = project_vertices(vertices, K, pose)
+        fill_mesh(uv, z, faces, mask, 0.5, front_sign)
+    return mask
+
+
 @njit(cache=True, nogil=True)
 def soft_iou_of(a: np.ndarray, b: np.ndarray) -> float:
     """sum(min(a, b)) / sum(max(a, b)) of two maps (c, c); 0 for two empty maps

@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from rgb2cad.geometry.raster_kernels import mask_box, split_agreement
+from rgb2cad.geometry.raster_kernels import rim_agreement
 
 
 def colour_bins(rgb: np.ndarray, levels: int = 16) -> np.ndarray:
@@ -33,27 +33,37 @@ def region_agreement(bins: np.ndarray, mask: np.ndarray, band_px: int = 6,
     outside (background), each pixel's posterior of its own side from them (p_f / (p_f + p_b)
     inside, the rest outside), averaged over each side and the two sides averaged. 0.5 means
     no split; 0 where either band has fewer than 10 pixels (a silhouette off the image or
-    thinner than a pixel). `bins` from colour_bins with the same levels.
+    thinner than a pixel). `bins` from colour_bins with the same levels. The bands are
+    OpenCV's erosion and dilation by an ellipse of side 2 band_px + 1, outside the image
+    counting as background (a compiled loop, raster_kernels.rim_agreement).
 
     With leave_one_out, each pixel's posterior comes from the histograms without it: a noisy
     photo's colours are each seen about once, so with itself counted every pixel looks like
     its own side and any silhouette splits them (near 1); without, chance gives 0.5. The
     ranking of poses on an ordinary photo hardly changes; the level at chance does."""
-    m = np.ascontiguousarray(mask, dtype=np.uint8)
-    count, ys0, ys1, xs0, xs1 = mask_box(m)
-    if count < 10:
-        return 0.0
-    h, w = mask.shape
-    # The band lies within band_px of the silhouette's box: work on that window only.
-    y0, y1 = max(ys0 - band_px - 1, 0), min(ys1 + band_px + 2, h)
-    x0, x1 = max(xs0 - band_px - 1, 0), min(xs1 + band_px + 2, w)
-    m, b = m[y0:y1, x0:x1], np.ascontiguousarray(bins[y0:y1, x0:x1])
-    inside = m.astype(bool)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band_px + 1, 2 * band_px + 1))
-    # Outside the image counts as background, so a mask touching the border erodes there.
-    inner = inside & ~cv2.erode(m, kernel, borderType=cv2.BORDER_CONSTANT,
-                                borderValue=0).astype(bool)
-    outer = cv2.dilate(m, kernel).astype(bool) & ~inside
-    # A pixel's posterior of its own side from the two histograms (split_agreement).
-    return float(split_agreement(b, inner, outer, levels ** 3,
-                                 1.0 if leave_one_out else 0.0))
+    return float(rim_agreement(np.ascontiguousarray(bins, dtype=np.int64),
+                               np.ascontiguousarray(mask, dtype=np.uint8), band_px,
+                               band_spans(band_px), levels ** 3,
+                               1.0 if leave_one_out else 0.0))
+
+
+def band_spans(band_px: int) -> np.ndarray:
+    """element_spans of OpenCV's ellipse of side 2 band_px + 1, the rim's band."""
+    return element_spans(cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                   (2 * band_px + 1, 2 * band_px + 1)))
+
+
+def element_spans(element: np.ndarray) -> np.ndarray:
+    """(2r + 1, 2) int64 the first and last column offset (first <= 0 <= last) of each row of
+    a structuring element (2r + 1, 2r + 1) whose rows are each one run through the centre
+    column (an ellipse's), as raster_kernels.rim_agreement takes it; ValueError for another
+    shape."""
+    size = element.shape[0]
+    r = size // 2
+    spans = np.zeros((size, 2), np.int64)
+    for row in range(size):
+        on = np.flatnonzero(element[row])
+        if len(on) == 0 or len(on) != on[-1] - on[0] + 1 or on[0] > r or on[-1] < r:
+            raise ValueError("each row of the element must be one run through its centre")
+        spans[row] = on[0] - r, on[-1] - r
+    return spans

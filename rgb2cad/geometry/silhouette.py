@@ -9,8 +9,8 @@ from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.raster_kernels import (
     block_means,
     fill_mesh,
-    min_depth,
     project_vertices,
+    silhouette_of,
     soft_iou_of,
 )
 
@@ -62,13 +62,11 @@ def silhouette_raster(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     lies behind the camera or there is no mesh. Pixels whose centres lie within half a pixel
     of the mesh are marked, so silhouettes grow by about half a pixel. winding as
     silhouette_mask's."""
-    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    cam_from_obj = np.ascontiguousarray(cam_from_obj, dtype=np.float64)
-    if len(faces) == 0 or min_depth(vertices, cam_from_obj) <= 0:
-        return np.zeros((side, side), bool)
     raster_from_image = scale_crop_matrix(0.0, 0.0, image_size, side)
-    return silhouette_mask(vertices, faces, raster_from_image @ K, cam_from_obj, side, side,
-                           winding)
+    return silhouette_of(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                         np.ascontiguousarray(vertices, dtype=np.float64),
+                         np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3),
+                         -int(winding), raster_from_image @ K, side).astype(bool)
 
 
 def cell_coverage(raster: np.ndarray, cells: int) -> np.ndarray:

@@ -63,10 +63,7 @@ class OutlineCache:
             return dataclasses.replace(repo, outline_vertices=vertices, outline_faces=faces,
                                        outline_winding=mesh_winding(vertices, faces))
 
-        key = (repo.object_id, _name("fit", max_faces))
-        if key not in self._kept:
-            self._kept[key] = make()
-        return self._kept[key]
+        return self._get(repo, _name("fit", max_faces), make, None)  # never stored
 
     def edges(self, repo: ObjectRepository, max_faces: int, occluder_faces: int,
               crease_deg: float = 45.0) -> MeshEdges:

@@ -5,7 +5,6 @@ against the photo's colours. Each score is a pose (4, 4) cam_from_obj in the cro
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from rgb2cad.cache.repository import ObjectRepository
@@ -19,8 +18,8 @@ from rgb2cad.geometry.edges import (
     edge_agreement,
     edge_evidence,
 )
-from rgb2cad.geometry.region import region_agreement
-from rgb2cad.geometry.score_kernels import edge_pose_score, element_spans, silhouette_iou
+from rgb2cad.geometry.region import band_spans, region_agreement
+from rgb2cad.geometry.score_kernels import edge_pose_score
 from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
@@ -41,14 +40,8 @@ def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj
     photo's keypoint map (cells); 1 where there is no map or no outline mesh."""
     if features.prob_map is None or len(repo.outline_faces) == 0:
         return 1.0
-    if raster is None:  # one compiled call (the fit search asks some hundred times a photo)
-        side = features.fit_side
-        return float(silhouette_iou(
-            np.ascontiguousarray(cam_from_obj, dtype=np.float64),
-            np.ascontiguousarray(repo.outline_vertices, dtype=np.float64),
-            np.ascontiguousarray(repo.outline_faces, dtype=np.int64), -int(repo.outline_winding),
-            scale_crop_matrix(0.0, 0.0, features.input_size, side) @ features.K_crop, side,
-            np.ascontiguousarray(features.prob_map)))
+    if raster is None:
+        raster = fit_raster(features, repo, cam_from_obj)
     return soft_iou(cell_coverage(raster, features.prob_map.shape[0]), features.prob_map)
 
 
@@ -193,7 +186,6 @@ def _compiled_edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges
     side = features.fit_side
     zside = max(1, size // EDGE_RASTER_SCALE)
     band = config.region.band_px
-    element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
     K = np.ascontiguousarray(features.K_crop, dtype=np.float64)
     raster_from_image = scale_crop_matrix(0.0, 0.0, size, zside)
     f64, i64 = np.float64, np.int64
@@ -202,7 +194,7 @@ def _compiled_edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges
         np.ascontiguousarray(repo.outline_faces, i64), -int(repo.outline_winding),
         scale_crop_matrix(0.0, 0.0, features.input_size, side) @ K, side,
         np.ascontiguousarray(features.prob_map),
-        np.ascontiguousarray(features.colour_bins, i64), band, element_spans(element),
+        np.ascontiguousarray(features.colour_bins, i64), band, band_spans(band),
         16 ** 3,
         np.ascontiguousarray(edges.ends.reshape(-1, 3), f64),
         np.ascontiguousarray(edges.ends, f64), np.ascontiguousarray(edges.faces, i64),
