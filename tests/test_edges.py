@@ -88,6 +88,58 @@ def test_edge_icp_brings_a_pose_off_by_7_degrees_and_8_px_back():
         field, edges, K, true, 0.05)
 
 
+def _numpy_align_edges(field, edges, K, cam_from_obj, depth_tolerance, iterations,
+                       start_px=12.0, end_px=3.0, min_cos=0.7):
+    """Edge ICP in numpy, as align_edges was before it was compiled: the reference."""
+    from rgb2cad.geometry.edge_kernels import refine_pose
+
+    size = field.distance.shape[0]
+    pose = cam_from_obj.copy()
+    for k in range(iterations):
+        radius = start_px * (end_px / start_px) ** (k / max(iterations - 1, 1))
+        uv, direction, points = visible_edge_samples(edges, K, pose, size, depth_tolerance,
+                                                     with_points=True)
+        pixel = np.round(uv).astype(np.int64)
+        inside = ((pixel >= 0).all(axis=1) & (pixel[:, 0] < field.distance.shape[1])
+                  & (pixel[:, 1] < size))
+        px, py = pixel[inside, 0], pixel[inside, 1]
+        d, g, near = field.distance[py, px], field.gradient[py, px], field.nearest[py, px]
+        uv, points, direction = uv[inside], points[inside], direction[inside]
+        normal = np.stack([-direction[:, 1], direction[:, 0]], axis=1)
+        keep = (d <= radius) & (np.abs((g * normal).sum(axis=1)) >= min_cos)
+        if keep.sum() < 6:
+            break
+        offset = ((near[keep] - uv[keep]) * normal[keep]).sum(axis=1, keepdims=True)
+        target = uv[keep] + offset * normal[keep]
+        obj = (points[keep] - pose[:3, 3]) @ pose[:3, :3]
+        new = refine_pose(np.ascontiguousarray(obj), np.ascontiguousarray(target), K, pose)
+        if not np.isfinite(new).all() or new[2, 3] <= 0:
+            break
+        pose = new
+    return pose
+
+
+def test_the_compiled_edge_icp_moves_as_the_numpy_one_does():
+    vertices, faces = _cube()
+    true = _turned_cube_pose()
+    field = photo_edge_field(_photo_of(vertices, faces, true))
+    edges = mesh_edges(vertices, faces)
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        start = true.copy()
+        start[:3, :3] = trimesh.transformations.rotation_matrix(
+            rng.normal(0.0, 0.1), rng.normal(size=3))[:3, :3] @ true[:3, :3]
+        start[:3, 3] += rng.normal(0.0, [0.06, 0.06, 0.2])
+        for iterations in (1, 8):
+            compiled = align_edges(field, edges, K, start, 0.05, iterations)
+            reference = _numpy_align_edges(field, edges, K, start, 0.05, iterations)
+            # The same pairs and steps; the sums' order differs, by rounding only.
+            np.testing.assert_allclose(compiled, reference, atol=1e-6)
+        assert not np.allclose(compiled, start, atol=1e-3)
+    behind = _pose(-4.0)
+    assert np.array_equal(align_edges(field, edges, K, behind, 0.05), behind)
+
+
 def _turned_cube_pose() -> np.ndarray:
     pose = _pose(4.0)
     pose[:3, :3] = trimesh.transformations.rotation_matrix(0.5, (1, 1, 0))[:3, :3]

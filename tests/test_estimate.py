@@ -422,8 +422,9 @@ def test_edge_templates_find_a_photo_turned_far_about_the_optical_axis(repo):
 def test_the_compiled_edge_score_and_the_threads_change_nothing(repo):
     """The edge search's score as one compiled call (score_kernels.edge_pose_score) equals
     the Python functions it stands for (the edges' evidence, the silhouette's fit, the
-    region agreement) pose by pose, and the searches shared among two threads end where one
-    thread's do."""
+    region agreement) pose by pose, the searches shared among two threads end where one
+    thread's do, and EdgeConfig.starts above the starts' count searches them all, as 0
+    does."""
     from drawing import flat_shaded
 
     from rgb2cad.geometry.edges import chance_agreement, edge_evidence
@@ -465,6 +466,10 @@ def test_the_compiled_edge_score_and_the_threads_change_nothing(repo):
     one = solve_hypotheses(features, chair, [], K, config.replace(search__threads=1))
     two = solve_hypotheses(features, chair, [], K, config.replace(search__threads=2))
     assert np.array_equal(one.cam_from_obj, two.cam_from_obj) and one.score == two.score
+    # Every start searched, whether by 0 or by a count above the starts' (11 at most).
+    every = [solve_hypotheses(features, chair, [], K, config.replace(edges__starts=n))
+             for n in (0, 100)]
+    assert np.array_equal(every[0].cam_from_obj, every[1].cam_from_obj)
 
 
 def test_of_a_catalogue_only_the_objects_in_doubt_are_searched(train_cache, tiny_run, repo,

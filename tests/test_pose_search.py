@@ -49,6 +49,12 @@ def test_local_search_climbs_to_the_best_pose_from_20_degrees_away():
     assert geodesic_distance(pose[:3, :3], target[:3, :3]) < np.radians(1.5)
     assert np.linalg.norm(pose[:3, 3] - target[:3, 3]) < 0.02 * depth
     assert used <= 400 and value == score(pose)
+    # A start whose score is known is not scored again, and the search ends where it did.
+    calls = []
+    again = local_search(lambda p: calls.append(1) or score(p), start, centre, 400,
+                         start_score=score(start))
+    assert np.array_equal(again[0], pose) and again[1:] == (value, used)
+    assert len(calls) < used - 1  # the moves back to poses just left are not scored
 
 
 def test_local_search_stops_at_its_budget():
@@ -92,3 +98,58 @@ def test_distinct_candidates_skip_near_copies_and_keep_the_order():
     kept = distinct_candidates(cands, 3)
     assert [next(i for i, c in enumerate(cands) if c is k) for k in kept] == [0, 2, 3]
     assert len(distinct_candidates(cands, 10)) == 4
+
+
+def _every_move_scored(score, cam_from_obj, centre_obj, evaluations):
+    """The pattern search as it was before it skipped the moves whose score it knew (the
+    default steps): the reference."""
+    angle, shift, min_angle = np.radians(10.0), 0.02, np.radians(1.0)
+    best, used = float(score(cam_from_obj)), 1
+    while used < evaluations and angle >= min_angle:
+        gained = False
+        for move in range(6):
+            for sign in (1.0, -1.0):
+                if used >= evaluations:
+                    break
+                candidate = moved_pose(cam_from_obj, centre_obj, move, sign * angle,
+                                       sign * shift)
+                value = float(score(candidate))
+                used += 1
+                if value > best:
+                    best, cam_from_obj, gained = value, candidate, True
+        if not gained:
+            angle, shift = angle / 2, shift / 2
+    return cam_from_obj, best, used
+
+
+def _recording(score, poses: list):
+    def recorded(pose):
+        poses.append(pose)
+        return score(pose)
+    return recorded
+
+
+def test_local_search_skips_the_moves_whose_score_it_knows_and_ends_where_scoring_them_does():
+    target, centre = _pose(), np.array([0.1, -0.2, 0.3])
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        weights = rng.uniform(0.5, 2.0, size=2)
+
+        def score(pose, weights=weights):
+            return -(weights[0] * geodesic_distance(pose[:3, :3], target[:3, :3])
+                     + weights[1] * np.linalg.norm(pose[:3, 3] - target[:3, 3]))
+
+        start = turned_about(target, centre, cv2.Rodrigues(rng.normal(0.0, 0.2, 3))[0])
+        start[:3, 3] += rng.normal(0.0, 0.05, 3)
+        for evaluations in (30, 150):
+            scored, every = [], []
+            pose, value, used = local_search(_recording(score, scored), start, centre,
+                                             evaluations)
+            reference = _every_move_scored(_recording(score, every), start, centre,
+                                           evaluations)
+            assert np.array_equal(pose, reference[0]) and (value, used) == reference[1:]
+            assert len(every) == used and len(scored) < used
+            # What it skipped, the reference scored at a pose it had scored before.
+            repeats = sum(any(np.allclose(p, q, rtol=0.0, atol=1e-9) for q in every[:i])
+                          for i, p in enumerate(every))
+            assert repeats >= used - len(scored)

@@ -10,7 +10,7 @@ import math
 import numpy as np
 from numba import njit
 
-from rgb2cad.geometry.raster_kernels import pixel_of, transform_point
+from rgb2cad.geometry.raster_kernels import depth_of, min_depth, pixel_of, transform_point
 
 
 @njit(cache=True, nogil=True)
@@ -293,3 +293,55 @@ def _reprojection_error(points: np.ndarray, pixels: np.ndarray, K: np.ndarray,
         u, v = pixel_of(K, x, y, z)
         total += (u - pixels[i, 0]) ** 2 + (v - pixels[i, 1]) ** 2
     return total
+
+
+@njit(cache=True, nogil=True)
+def edge_icp(distance: np.ndarray, gradient: np.ndarray, nearest: np.ndarray,
+             ends: np.ndarray, adjacent: np.ndarray, crease: np.ndarray, normals: np.ndarray,
+             centres: np.ndarray, occluder_vertices: np.ndarray, occluder_faces: np.ndarray,
+             occluder_sign: int, K: np.ndarray, K_zbuf: np.ndarray, zside: int,
+             raster_from_image: np.ndarray, step_px: float, depth_tolerance: float,
+             cam_from_obj: np.ndarray, iterations: int, start_px: float, end_px: float,
+             min_cos: float) -> np.ndarray:
+    """geometry.edges.align_edges (which documents the rule) as one compiled call: the
+    photo's edge field (distance (H, W), gradient and nearest (H, W, 2)), the model's edges
+    and occluder as edge_samples and depth_of take them (K_zbuf = raster_from_image @ K of
+    the zside px z-buffer). Returns the aligned cam_from_obj (4, 4)."""
+    h, w = distance.shape
+    pose = cam_from_obj.copy()
+    end_points = ends.reshape(-1, 3)
+    for k in range(iterations):
+        radius = start_px * (end_px / start_px) ** (k / max(iterations - 1, 1))
+        if min_depth(end_points, pose) <= 1e-9:
+            break
+        zbuf = depth_of(pose, occluder_vertices, occluder_faces, occluder_sign, K_zbuf, zside,
+                        zside)
+        uv, direction, points, _ = edge_samples(ends, adjacent, crease, normals, centres, K,
+                                                pose, step_px, zbuf, raster_from_image,
+                                                depth_tolerance)
+        obj = np.empty((uv.shape[0], 3))
+        target = np.empty((uv.shape[0], 2))
+        kept = 0
+        for s in range(uv.shape[0]):
+            px, py = round(uv[s, 0]), round(uv[s, 1])
+            if not ((px >= 0) & (px < w) & (py >= 0) & (py < h)):
+                continue
+            nx, ny = -direction[s, 1], direction[s, 0]
+            facing = abs(gradient[py, px, 0] * nx + gradient[py, px, 1] * ny)
+            if not ((distance[py, px] <= radius) & (facing >= min_cos)):
+                continue
+            # Onto the photo edge's line along the model edge's normal (no sliding along it).
+            offset = (nearest[py, px, 0] - uv[s, 0]) * nx + (nearest[py, px, 1] - uv[s, 1]) * ny
+            target[kept, 0], target[kept, 1] = uv[s, 0] + offset * nx, uv[s, 1] + offset * ny
+            for c in range(3):  # camera -> object frame: R^T (p - t)
+                obj[kept, c] = ((points[s, 0] - pose[0, 3]) * pose[0, c]
+                                + (points[s, 1] - pose[1, 3]) * pose[1, c]
+                                + (points[s, 2] - pose[2, 3]) * pose[2, c])
+            kept += 1
+        if kept < 6:
+            break
+        new = refine_pose(obj[:kept], target[:kept], K, pose)
+        if not (np.isfinite(new).all() & (new[2, 3] > 0)):
+            break
+        pose = new
+    return pose

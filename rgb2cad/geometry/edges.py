@@ -20,7 +20,7 @@ import numpy as np
 
 from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.depth_raster import depth_map
-from rgb2cad.geometry.edge_kernels import edge_samples, evidence_sum, refine_pose
+from rgb2cad.geometry.edge_kernels import edge_icp, edge_samples, evidence_sum
 from rgb2cad.geometry.raster_kernels import min_depth
 from rgb2cad.geometry.silhouette import mesh_winding
 
@@ -232,23 +232,17 @@ def align_edges(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj:
     the edge), and refines the pose on those pairs (least squares, edge_kernels.refine_pose);
     with fewer than 6 pairs it stops."""
     size = field.distance.shape[0]
-    pose = cam_from_obj.copy()
-    for k in range(iterations):
-        radius = start_px * (end_px / start_px) ** (k / max(iterations - 1, 1))
-        uv, direction, points = visible_edge_samples(edges, K, pose, size, depth_tolerance,
-                                                     with_points=True)
-        inside, d, g, near = _field_at(field, uv)
-        uv, points, normal = uv[inside], points[inside], _normals(direction[inside])
-        keep = (d <= radius) & (np.abs((g * normal).sum(axis=1)) >= min_cos)
-        if keep.sum() < 6:
-            break
-        offset = ((near[keep] - uv[keep]) * normal[keep]).sum(axis=1, keepdims=True)
-        target = uv[keep] + offset * normal[keep]
-        obj = (points[keep] - pose[:3, 3]) @ pose[:3, :3]  # camera -> object frame
-        new = refine_pose(np.ascontiguousarray(obj, dtype=np.float64),
-                          np.ascontiguousarray(target, dtype=np.float64),
-                          np.ascontiguousarray(K, dtype=np.float64), pose.astype(np.float64))
-        if not np.isfinite(new).all() or new[2, 3] <= 0:
-            break
-        pose = new
-    return pose
+    small = max(1, size // EDGE_RASTER_SCALE)
+    raster_from_image = scale_crop_matrix(0.0, 0.0, size, small)
+    K = np.ascontiguousarray(K, dtype=np.float64)
+
+    def f64(a):
+        return np.ascontiguousarray(a, dtype=np.float64)
+
+    return edge_icp(field.distance, field.gradient, field.nearest, f64(edges.ends),
+                    np.ascontiguousarray(edges.faces, dtype=np.int64), edges.crease,
+                    f64(edges.normals), f64(edges.centres), f64(edges.vertices),
+                    np.ascontiguousarray(edges.triangles, dtype=np.int64), -int(edges.winding),
+                    K, raster_from_image @ K, small, raster_from_image, EDGE_STEP_PX,
+                    float(depth_tolerance), f64(cam_from_obj), int(iterations), float(start_px),
+                    float(end_px), float(min_cos))

@@ -41,28 +41,40 @@ def moved_pose(cam_from_obj: np.ndarray, centre_obj: np.ndarray, move: int, angl
 
 def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
                  centre_obj: np.ndarray, evaluations: int, angle: float = np.radians(10.0),
-                 shift: float = 0.02, min_angle: float = np.radians(1.0)):
+                 shift: float = 0.02, min_angle: float = np.radians(1.0),
+                 start_score: float | None = None):
     """Pattern search: try each move (moved_pose) both ways and keep every one that raises the
     score; after a round without a gain halve the steps. Stops after `evaluations` scores or
-    once the angle falls below min_angle.
+    once the angle falls below min_angle. start_score: the start's score where it is known.
+    Moves whose score is known are not scored again, but count all the same, so the search
+    ends where scoring them would have: those already tried from the present pose at the
+    present steps (the next round repeats the moves after its last gain), and the move back
+    of the turn or sideways shift (moves 0-4) that led to the pose, which returns to the
+    pose just left, whose score was lower.
 
-    Returns (cam_from_obj (4, 4), its score, the number of scores evaluated)."""
-    best = float(score(cam_from_obj))
+    Returns (cam_from_obj (4, 4), its score, the number of scores counted)."""
+    best = float(score(cam_from_obj) if start_score is None else start_score)
     used = 1
+    came_by = None  # (move, sign) that led to the pose at the present step sizes
+    tried = set()  # the (move, sign) already scored from the pose at the present steps
     while used < evaluations and angle >= min_angle:
         gained = False
         for move in range(6):
             for sign in (1.0, -1.0):
                 if used >= evaluations:
                     break
+                used += 1
+                if (move, sign) in tried or (move < 5 and came_by == (move, -sign)):
+                    continue
+                tried.add((move, sign))
                 candidate = moved_pose(cam_from_obj, centre_obj, move, sign * angle,
                                        sign * shift)
                 value = float(score(candidate))
-                used += 1
                 if value > best:
                     best, cam_from_obj, gained = value, candidate, True
+                    came_by, tried = (move, sign), set()
         if not gained:
-            angle, shift = angle / 2, shift / 2
+            angle, shift, came_by, tried = angle / 2, shift / 2, None, set()
     return cam_from_obj, best, used
 
 

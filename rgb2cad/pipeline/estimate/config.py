@@ -79,8 +79,14 @@ class EdgeConfig:
     # them), in half the edge searches (docs/benchmarks.md).
     candidates: int = 3
     evaluations: int = 20
+    # Of the aligned starts (candidates and templates, up to 11), only this many best by
+    # the broad score get the broad search (0: all): 6 scored the LM-O development set as
+    # all 11 did, 4 lost poses (docs/benchmarks.md).
+    starts: int = 6
     keep: int = 3
-    refine_evaluations: int = 80  # with the region in the score, 40 left it unconverged
+    # With the region in the score, 40 left it unconverged; 60 scored the LM-O development
+    # set instance for instance as 80 did, and the demo's views 96 of 108 against 97.
+    refine_evaluations: int = 60
     # Tolerance of the broad and sharp stages, px of the 256 px crop: a real photo's object
     # of 40-100 px is upsampled 2-3 times, and its annotation, its scan and its edges agree
     # to a pixel or two of the photo (4 / 2 px lost a tenth of LM-O's poses).

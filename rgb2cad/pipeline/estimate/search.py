@@ -63,19 +63,28 @@ def distinct_candidates(candidates: list[Candidate], count: int,
     return kept
 
 
+def ranked(candidates: list[Candidate], factor: Callable[[Candidate], float],
+           threads: int = 1) -> list[Candidate]:
+    """The candidates with their fit times factor(candidate), best first (ties in their
+    order), the factors evaluated in `threads` threads."""
+    factors = in_threads(factor, candidates, threads)
+    out = [Candidate(c.cam_from_obj, c.fit * f, c.q, c.inliers)
+           for c, f in zip(candidates, factors, strict=True)]
+    return sorted(out, key=lambda c: c.fit, reverse=True)
+
+
 def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
-                      centre: np.ndarray) -> list[np.ndarray]:
+                      centre: np.ndarray, threads: int = 1) -> list[np.ndarray]:
     """The rotation of every repository view, placed with the object point `centre` (3,) on
     the photo's keypoint map (pose_search.place_on_mask): pose candidates that need no
-    matches."""
-    poses = []
-    for view in repo.view_cam_from_obj:
-        pose = place_on_mask(repo.outline_vertices, repo.outline_faces, view[:3, :3], centre,
+    matches; the views shared among `threads` threads."""
+    def placed(view: np.ndarray) -> np.ndarray | None:
+        return place_on_mask(repo.outline_vertices, repo.outline_faces, view[:3, :3], centre,
                              features.K_crop, features.input_size, features.prob_map,
                              10.0 * repo.size, repo.outline_winding)
-        if pose is not None:
-            poses.append(pose)
-    return poses
+
+    poses = in_threads(placed, list(repo.view_cam_from_obj), threads)
+    return [pose for pose in poses if pose is not None]
 
 
 def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
@@ -96,9 +105,8 @@ def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
                             search_threads(config))
     found = [Candidate(template_pose(templates, m, features.K_crop), m.score) for m in found]
     if config.region.rank_templates:
-        for c in found:
-            c.fit *= region_fit(features, fit_repo, c.cam_from_obj, config)
-        found.sort(key=lambda c: c.fit, reverse=True)
+        found = ranked(found, lambda c: region_fit(features, fit_repo, c.cam_from_obj, config),
+                       search_threads(config))
     return distinct_candidates(found, settings.candidates)
 
 
@@ -112,18 +120,18 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
     settings = config.edges
     broad = edge_scorer(features, repo, edges, config, settings.tau_px[0])
     sharp = edge_scorer(features, repo, edges, config, settings.tau_px[1])
+    threads = search_threads(config)
     if config.region.rank_starts:
-        candidates = sorted(candidates, reverse=True, key=lambda c: c.fit * region_fit(
-            features, repo, c.cam_from_obj, config))
+        candidates = ranked(candidates, lambda c: region_fit(features, repo, c.cam_from_obj,
+                                                             config), threads)
     pool = distinct_candidates(candidates, settings.candidates)
     pool = distinct_candidates(pool + list(templated), len(pool) + len(templated))
-    threads = search_threads(config)
 
-    def aligned_and_searched(pose):
+    def aligned(pose):
         if settings.icp > 0:
             pose = align_edges(features.edge_field, edges, features.K_crop, pose,
                                hidden_edge_depth(repo), settings.icp)
-        return local_search(broad, pose, centre, settings.evaluations)[:2]
+        return pose, broad(pose)
 
     def refined(pose_score):
         pose, score, _ = local_search(sharp, pose_score[0], centre,
@@ -131,6 +139,12 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                                       angle=np.radians(5.0), shift=0.01)
         return Candidate(pose, score)
 
-    found = in_threads(aligned_and_searched, [c.cam_from_obj for c in pool], threads)
+    starts = in_threads(aligned, [c.cam_from_obj for c in pool], threads)
+    if settings.starts > 0:
+        starts = sorted(starts, key=lambda pose_score: pose_score[1],
+                        reverse=True)[:settings.starts]
+    found = in_threads(lambda pose_score: local_search(
+        broad, pose_score[0], centre, settings.evaluations, start_score=pose_score[1])[:2],
+        starts, threads)
     found.sort(key=lambda pose_score: pose_score[1], reverse=True)
     return in_threads(refined, found[:settings.keep], threads)

@@ -96,8 +96,11 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
         return (c.fit, count) if verify else (count,)
 
     if searching:
-        candidates += [Candidate(p, pose_fit(features, repo, p))
-                       for p in placed_view_poses(features, repo, centre)]
+        threads = search_threads(config)
+        placed = placed_view_poses(features, repo, centre, threads)
+        candidates += [Candidate(p, fit) for p, fit in zip(
+            placed, in_threads(lambda p: pose_fit(features, repo, p), placed, threads),
+            strict=True)]
         candidates.sort(key=key, reverse=True)
 
         def searched(start: Candidate) -> Candidate:
@@ -105,8 +108,7 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
                                         start.cam_from_obj, centre, config.search.evaluations)
             return Candidate(pose, fit)
 
-        candidates += in_threads(searched, candidates[:config.search.candidates],
-                                 search_threads(config))
+        candidates += in_threads(searched, candidates[:config.search.candidates], threads)
     if searching and config.edges.candidates > 0 and features.edge_field is not None:
         candidates.sort(key=key, reverse=True)
         edges = outlines.edges(full_outline, config.edges.faces, config.verify.fit_faces,
