@@ -19,9 +19,8 @@ import cv2
 import numpy as np
 
 from rgb2cad.geometry.crop import scale_crop_matrix
-from rgb2cad.geometry.depth_raster import depth_map
 from rgb2cad.geometry.edge_kernels import edge_icp, edge_samples, evidence_sum
-from rgb2cad.geometry.raster_kernels import min_depth
+from rgb2cad.geometry.raster_kernels import depth_of, min_depth
 from rgb2cad.geometry.silhouette import mesh_winding
 
 EDGE_STEP_PX = 2.0  # visible_edge_samples' default spacing of the edge points, px
@@ -113,6 +112,30 @@ def photo_edge_field(rgb: np.ndarray, low: float = 30.0, high: float = 90.0,
     return EdgeField(distance, by_label[label], where[label])
 
 
+def edge_kernel_arguments(edges: MeshEdges, K: np.ndarray, size: int,
+                          step_px: float = EDGE_STEP_PX,
+                          raster_scale: int = EDGE_RASTER_SCALE) -> tuple:
+    """The compiled edge loops' view of a model's edges in an image of side `size` px with
+    intrinsics K (3, 3), in their types: (ends (E, 2, 3), adjacent faces (E, 2), crease (E,),
+    face normals and centres (F, 3), the occluder's vertices (V, 3), faces (T, 3) and front
+    sign, K, K_zbuf = raster_from_image @ K, the z-buffer's side zside = size / raster_scale,
+    raster_from_image (3, 3), step_px), as edge_kernels.edge_samples, edge_icp and
+    score_kernels.edge_pose_score take them."""
+    def f64(a):
+        return np.ascontiguousarray(a, dtype=np.float64)
+
+    def i64(a):
+        return np.ascontiguousarray(a, dtype=np.int64)
+
+    K = f64(K)
+    zside = max(1, size // raster_scale)
+    raster_from_image = scale_crop_matrix(0.0, 0.0, size, zside)
+    return (f64(edges.ends), i64(edges.faces), np.ascontiguousarray(edges.crease, dtype=bool),
+            f64(edges.normals), f64(edges.centres), f64(edges.vertices),
+            i64(edges.triangles).reshape(-1, 3), -int(edges.winding), K,
+            raster_from_image @ K, zside, raster_from_image, float(step_px))
+
+
 def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarray, size: int,
                          depth_tolerance: float, step_px: float = EDGE_STEP_PX,
                          raster_scale: int = EDGE_RASTER_SCALE, with_points: bool = False,
@@ -132,14 +155,14 @@ def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarr
         empty = (np.zeros((0, 2)), np.zeros((0, 2)))
         empty += (np.zeros((0, 3)),) if with_points else ()
         return empty + ((np.zeros(0, bool),) if with_contour else ())
-    K = np.ascontiguousarray(K, dtype=np.float64)
-    small = max(1, size // raster_scale)
-    raster_from_image = scale_crop_matrix(0.0, 0.0, size, small)
-    zbuf = depth_map(edges.vertices, edges.triangles, raster_from_image @ K, cam_from_obj,
-                     small, small, edges.winding)
+    (ends, adjacent, crease, normals, centres, occluder_vertices, occluder_faces, occluder_sign,
+     K, K_zbuf, zside, raster_from_image, step_px) = edge_kernel_arguments(
+        edges, K, size, step_px, raster_scale)
+    zbuf = depth_of(cam_from_obj, occluder_vertices, occluder_faces, occluder_sign, K_zbuf,
+                    zside, zside)
     uv, direction, points, contour = edge_samples(
-        edges.ends, edges.faces, edges.crease, edges.normals, edges.centres, K, cam_from_obj,
-        float(step_px), zbuf, raster_from_image, float(depth_tolerance))
+        ends, adjacent, crease, normals, centres, K, cam_from_obj, step_px, zbuf,
+        raster_from_image, float(depth_tolerance))
     out = (uv, direction)
     out += (points,) if with_points else ()
     return out + ((contour,) if with_contour else ())
@@ -231,18 +254,7 @@ def align_edges(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_obj:
     edge's normal, moves it along that normal onto the photo edge's line (no sliding along
     the edge), and refines the pose on those pairs (least squares, edge_kernels.refine_pose);
     with fewer than 6 pairs it stops."""
-    size = field.distance.shape[0]
-    small = max(1, size // EDGE_RASTER_SCALE)
-    raster_from_image = scale_crop_matrix(0.0, 0.0, size, small)
-    K = np.ascontiguousarray(K, dtype=np.float64)
-
-    def f64(a):
-        return np.ascontiguousarray(a, dtype=np.float64)
-
-    return edge_icp(field.distance, field.gradient, field.nearest, f64(edges.ends),
-                    np.ascontiguousarray(edges.faces, dtype=np.int64), edges.crease,
-                    f64(edges.normals), f64(edges.centres), f64(edges.vertices),
-                    np.ascontiguousarray(edges.triangles, dtype=np.int64), -int(edges.winding),
-                    K, raster_from_image @ K, small, raster_from_image, EDGE_STEP_PX,
-                    float(depth_tolerance), f64(cam_from_obj), int(iterations), float(start_px),
-                    float(end_px), float(min_cos))
+    return edge_icp(field.distance, field.gradient, field.nearest,
+                    *edge_kernel_arguments(edges, K, field.distance.shape[0]),
+                    float(depth_tolerance), np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                    int(iterations), float(start_px), float(end_px), float(min_cos))

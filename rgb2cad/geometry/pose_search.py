@@ -55,8 +55,7 @@ def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
     Returns (cam_from_obj (4, 4), its score, the number of scores counted)."""
     best = float(score(cam_from_obj) if start_score is None else start_score)
     used = 1
-    came_by = None  # (move, sign) that led to the pose at the present step sizes
-    tried = set()  # the (move, sign) already scored from the pose at the present steps
+    known = set()  # the (move, sign) whose outcome from the pose at the present steps is known
     while used < evaluations and angle >= min_angle:
         gained = False
         for move in range(6):
@@ -64,17 +63,18 @@ def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
                 if used >= evaluations:
                     break
                 used += 1
-                if (move, sign) in tried or (move < 5 and came_by == (move, -sign)):
+                if (move, sign) in known:
                     continue
-                tried.add((move, sign))
+                known.add((move, sign))
                 candidate = moved_pose(cam_from_obj, centre_obj, move, sign * angle,
                                        sign * shift)
                 value = float(score(candidate))
                 if value > best:
                     best, cam_from_obj, gained = value, candidate, True
-                    came_by, tried = (move, sign), set()
+                    # A turn or sideways shift (moves 0-4) back returns to the pose left.
+                    known = {(move, -sign)} if move < 5 else set()
         if not gained:
-            angle, shift, came_by, tried = angle / 2, shift / 2, None, set()
+            angle, shift, known = angle / 2, shift / 2, set()
     return cam_from_obj, best, used
 
 

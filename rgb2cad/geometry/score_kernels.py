@@ -29,7 +29,7 @@ def edge_pose_score(pose: np.ndarray,
                     fit_vertices: np.ndarray, fit_faces: np.ndarray, fit_sign: int,
                     K_fit: np.ndarray, side: int, prob_map: np.ndarray,
                     bins: np.ndarray, band_px: int, spans: np.ndarray, n_bins: int,
-                    end_points: np.ndarray, ends: np.ndarray, adjacent: np.ndarray,
+                    ends: np.ndarray, adjacent: np.ndarray,
                     crease: np.ndarray, normals: np.ndarray, centres: np.ndarray,
                     occluder_vertices: np.ndarray, occluder_faces: np.ndarray,
                     occluder_sign: int, K: np.ndarray, K_zbuf: np.ndarray, zside: int,
@@ -42,11 +42,11 @@ def edge_pose_score(pose: np.ndarray,
     region_power, 0 where no edge point is seen. The silhouette: fit_vertices (V, 3),
     fit_faces (F, 3) drawn at side px through K_fit, front_sign fit_sign (as fill_mesh's),
     against prob_map (c, c). The region: bins (side, side), band_px, spans (element_spans),
-    n_bins. The edges (geometry.edges.MeshEdges' arrays; end_points its ends as (2E, 3)):
+    n_bins. The edges (geometry.edges.edge_kernel_arguments, ends to raster_from_image):
     visible over a z-buffer of side zside through K_zbuf = raster_from_image @ K, sampled
     every step_px, against the photo's closeness, gradient and chance (H, W) as
     geometry.edges.edge_evidence's. descriptor: the descriptor fit, from Python."""
-    if min_depth(end_points, pose) <= 1e-9:
+    if min_depth(ends.reshape(-1, 3), pose) <= 1e-9:
         return 0.0
     zbuf = depth_of(pose, occluder_vertices, occluder_faces, occluder_sign, K_zbuf, zside,
                     zside)

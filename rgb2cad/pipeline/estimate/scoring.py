@@ -11,12 +11,11 @@ from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.edge_kernels import nearest_rotation, projected_similarity
 from rgb2cad.geometry.edges import (
-    EDGE_RASTER_SCALE,
-    EDGE_STEP_PX,
     MeshEdges,
     chance_agreement,
     edge_agreement,
     edge_evidence,
+    edge_kernel_arguments,
 )
 from rgb2cad.geometry.region import band_spans, region_agreement
 from rgb2cad.geometry.score_kernels import edge_pose_score
@@ -182,27 +181,19 @@ def _compiled_edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges
     (geometry.score_kernels.edge_pose_score; the descriptor fit stays in Python, which
     keeps its per-view similarities), the arrays it reads gathered once."""
     field = features.edge_field
-    size = field.distance.shape[0]  # the edge field's side, as edge_evidence's
     side = features.fit_side
-    zside = max(1, size // EDGE_RASTER_SCALE)
     band = config.region.band_px
-    K = np.ascontiguousarray(features.K_crop, dtype=np.float64)
-    raster_from_image = scale_crop_matrix(0.0, 0.0, size, zside)
     f64, i64 = np.float64, np.int64
     fixed = (
         np.ascontiguousarray(repo.outline_vertices, f64),
         np.ascontiguousarray(repo.outline_faces, i64), -int(repo.outline_winding),
-        scale_crop_matrix(0.0, 0.0, features.input_size, side) @ K, side,
+        scale_crop_matrix(0.0, 0.0, features.input_size, side) @ features.K_crop, side,
         np.ascontiguousarray(features.prob_map),
         np.ascontiguousarray(features.colour_bins, i64), band, band_spans(band),
         16 ** 3,
-        np.ascontiguousarray(edges.ends.reshape(-1, 3), f64),
-        np.ascontiguousarray(edges.ends, f64), np.ascontiguousarray(edges.faces, i64),
-        np.ascontiguousarray(edges.crease), np.ascontiguousarray(edges.normals, f64),
-        np.ascontiguousarray(edges.centres, f64),
-        np.ascontiguousarray(edges.vertices, f64), np.ascontiguousarray(edges.triangles, i64),
-        -int(edges.winding), K, raster_from_image @ K, zside, raster_from_image,
-        EDGE_STEP_PX, float(hidden_edge_depth(repo)),
+        # The edge field's side, as edge_evidence's.
+        *edge_kernel_arguments(edges, features.K_crop, field.distance.shape[0]),
+        float(hidden_edge_depth(repo)),
         field.closeness(float(tau_px)), np.ascontiguousarray(field.gradient),
         np.ascontiguousarray(chance_agreement(field, tau_px)),
         float(config.edges.show[0]), float(config.edges.show[1]),
