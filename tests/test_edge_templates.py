@@ -91,3 +91,60 @@ def test_the_rotation_of_a_chair_is_found_on_its_picture():
     # A blank photo matches nothing.
     blank = photo_edge_field(np.zeros((256, 256, 3), np.uint8))
     assert match_templates(blank, templates, K, box, count=1)[0].score == 0.0
+
+
+def _every_roll_scored(field, templates, K, box, rolls, tau_px):
+    """Reference: every template at every roll scored in numpy, (V, R) scores, scales and
+    (V, R, 2) offsets, 0 for views without edges."""
+    angles = np.arange(rolls) * 2 * np.pi / rolls
+    closeness = field.closeness(float(tau_px))
+    h, w = closeness.shape
+    # As the compiled loop: points turned in float64, the float32 normals' products with
+    # the float32 gradient in float32.
+    points = templates.points.astype(np.float64)
+    normals = templates.normals
+    c, s = np.cos(angles)[None, :, None], np.sin(angles)[None, :, None]
+    x = c * points[:, None, :, 0] - s * points[:, None, :, 1]  # (V, R, P)
+    y = s * points[:, None, :, 0] + c * points[:, None, :, 1]
+    fx, fy = K[0, 0], K[1, 1]
+    scale = np.maximum((box[2] - box[0]) / np.maximum((x.max(2) - x.min(2)) * fx, 1e-9),
+                       (box[3] - box[1]) / np.maximum((y.max(2) - y.min(2)) * fy, 1e-9))
+    ox = (box[0] + box[2]) / 2 - scale * (x.min(2) + x.max(2)) / 2 * fx
+    oy = (box[1] + box[3]) / 2 - scale * (y.min(2) + y.max(2)) / 2 * fy
+    col = np.round(x * scale[..., None] * fx + ox[..., None]).astype(int)
+    row = np.round(y * scale[..., None] * fy + oy[..., None]).astype(int)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    col, row = np.clip(col, 0, w - 1), np.clip(row, 0, h - 1)
+    g = field.gradient[row, col]
+    nx, ny = normals[:, None, :, 0], normals[:, None, :, 1]
+    cos = c * (g[..., 0] * nx + g[..., 1] * ny) + s * (g[..., 1] * nx - g[..., 0] * ny)
+    score = np.where(inside, closeness[row, col] * np.abs(cos), 0.0).mean(axis=2)
+    score = np.where(templates.valid[:, None], score, 0.0)
+    return score, scale, np.stack([ox, oy], axis=-1)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_best_templates_are_those_of_every_roll_scored(threads):
+    """The compiled loop stops summing rolls that cannot enter the best: its best matches
+    are those of scoring every template at every roll, with their rolls, scales and offsets."""
+    vertices, faces, centre, size = _chair()
+    templates = edge_templates(mesh_edges(vertices, faces), centre, size, views=60, points=48)
+    truth = np.eye(4)
+    truth[:3, :3] = look_along(np.array([0.3, -0.7, -0.5]))
+    truth[:3, 3] = np.array([0.05, 0.0, 2.5 * size]) - truth[:3, :3] @ centre
+    photo = flat_shaded(vertices, faces, truth, K, 256)
+    ys, xs = np.nonzero(photo[..., 0] > 20)
+    box = (xs.min(), ys.min(), xs.max(), ys.max())
+    field = photo_edge_field(photo)
+    found = match_templates(field, templates, K, box, rolls=24, tau_px=6.0, count=10,
+                            threads=threads)
+    score, scale, offset = _every_roll_scored(field, templates, K, box, 24, 6.0)
+    roll = score.argmax(axis=1)
+    per_view = score.max(axis=1)
+    expected = np.argsort(-per_view)[:10]
+    assert [m.view for m in found] == list(expected)
+    for m in found:
+        assert m.score == pytest.approx(per_view[m.view], abs=1e-12)
+        assert m.roll == pytest.approx(roll[m.view] * 2 * np.pi / 24)
+        assert m.scale == pytest.approx(scale[m.view, roll[m.view]], rel=1e-12)
+        assert np.allclose(m.offset, offset[m.view, roll[m.view]], atol=1e-9)

@@ -383,7 +383,7 @@ def test_descriptor_fit_is_one_where_the_photo_shows_the_models_descriptors(repo
     with_empty = dataclasses.replace(
         chair, view=chair.view + 1,
         view_cam_from_obj=np.concatenate([pose[None], chair.view_cam_from_obj]))
-    features.view_similarity.clear()
+    features.score_cache.clear()
     assert abs(descriptor_fit(features, with_empty, pose) - 1.0) < 1e-3
 
 
@@ -462,6 +462,11 @@ def test_the_compiled_edge_score_and_the_threads_change_nothing(repo):
                     * scoring.region_fit(features, fit, pose, config, raster))
         scores.append(compiled(pose))
         assert scores[-1] == pytest.approx(expected, rel=1e-12, abs=1e-15)
+        # The fits without a raster are one compiled call, with the same values.
+        assert scoring.pose_fit(features, fit, pose) == scoring.pose_fit(features, fit, pose,
+                                                                         raster)
+        assert scoring.region_fit(features, fit, pose, config) == scoring.region_fit(
+            features, fit, pose, config, raster)
     assert scores[0] > 0.5 and min(scores) < 0.5 * scores[0]
     one = solve_hypotheses(features, chair, [], K, config.replace(search__threads=1))
     two = solve_hypotheses(features, chair, [], K, config.replace(search__threads=2))

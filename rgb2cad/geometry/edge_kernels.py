@@ -1,6 +1,7 @@
-"""Compiled loops (numba) over a model's edge points, its edge templates and its keypoints:
-the scores that the pose search evaluates some thousand times a photo (the triangles'
-loops are geometry.raster_kernels). Compiled at their first call, cached where writable.
+"""Compiled loops (numba) over a model's edge points and its keypoints: the scores that the
+pose search evaluates some thousand times a photo (the triangles' loops are
+geometry.raster_kernels, the edge templates' geometry.template_kernels). Compiled at their
+first call, cached where writable.
 """
 
 from __future__ import annotations
@@ -25,37 +26,19 @@ def edge_samples(ends: np.ndarray, adjacent: np.ndarray, crease: np.ndarray,
 
     Returns uv (S, 2), unit image directions of their edges (S, 2), camera-frame points
     (S, 3) and whether each lies on the contour (S,) bool."""
-    # A face looks towards the camera where (R n) . (R c + t) < 0, which is n . (c + R^T t)
-    # in the object's frame: R^T t once, then three products a face.
-    qx, qy, qz = 0.0, 0.0, 0.0
-    for r in range(3):
-        qx += cam_from_obj[r, 0] * cam_from_obj[r, 3]
-        qy += cam_from_obj[r, 1] * cam_from_obj[r, 3]
-        qz += cam_from_obj[r, 2] * cam_from_obj[r, 3]
-    n_faces = normals.shape[0]
-    towards = np.empty(n_faces, np.bool_)
-    for f in range(n_faces):
-        towards[f] = (normals[f, 0] * (centres[f, 0] + qx) + normals[f, 1] * (centres[f, 1] + qy)
-                      + normals[f, 2] * (centres[f, 2] + qz)) < 0.0
-    n_edges = ends.shape[0]
-    cam = np.empty((n_edges, 2, 3))
-    uv = np.empty((n_edges, 2, 2))
-    counts = np.zeros(n_edges, np.int64)
-    contour = np.zeros(n_edges, np.bool_)
-    for e in range(n_edges):
-        first, second = adjacent[e, 0], adjacent[e, 1]
-        fa = towards[first]
-        fb = towards[second] if second >= 0 else False
-        contour[e] = fa != fb
-        # Bitwise, not `and` / `or`: numba compiles those chains into costly branches.
-        if not (contour[e] | (crease[e] & (fa | fb))):
-            continue
+    shown, on_contour = _shown_edges(adjacent, crease, normals, centres, cam_from_obj)
+    n = shown.shape[0]
+    cam = np.empty((n, 2, 3))
+    uv = np.empty((n, 2, 2))
+    counts = np.empty(n, np.int64)
+    for k in range(n):
+        e = shown[k]
         for j in range(2):
-            cam[e, j, 0], cam[e, j, 1], cam[e, j, 2] = transform_point(
+            cam[k, j, 0], cam[k, j, 1], cam[k, j, 2] = transform_point(
                 cam_from_obj, ends[e, j, 0], ends[e, j, 1], ends[e, j, 2])
-            uv[e, j, 0], uv[e, j, 1] = pixel_of(K, cam[e, j, 0], cam[e, j, 1], cam[e, j, 2])
-        length = math.sqrt((uv[e, 1, 0] - uv[e, 0, 0]) ** 2 + (uv[e, 1, 1] - uv[e, 0, 1]) ** 2)
-        counts[e] = max(1, math.ceil(length / step_px))
+            uv[k, j, 0], uv[k, j, 1] = pixel_of(K, cam[k, j, 0], cam[k, j, 1], cam[k, j, 2])
+        length = math.sqrt((uv[k, 1, 0] - uv[k, 0, 0]) ** 2 + (uv[k, 1, 1] - uv[k, 0, 1]) ** 2)
+        counts[k] = max(1, math.ceil(length / step_px))
     total = int(counts.sum())
     out_uv = np.empty((total, 2))
     out_dir = np.empty((total, 2))
@@ -63,18 +46,16 @@ def edge_samples(ends: np.ndarray, adjacent: np.ndarray, crease: np.ndarray,
     out_contour = np.empty(total, np.bool_)
     zh, zw = zbuf.shape
     s = 0
-    for e in range(n_edges):
-        n = counts[e]
-        if n == 0:
-            continue
-        du, dv = uv[e, 1, 0] - uv[e, 0, 0], uv[e, 1, 1] - uv[e, 0, 1]
+    for k in range(n):
+        m = counts[k]
+        du, dv = uv[k, 1, 0] - uv[k, 0, 0], uv[k, 1, 1] - uv[k, 0, 1]
         norm = max(math.sqrt(du * du + dv * dv), 1e-12)
         du, dv = du / norm, dv / norm
-        for i in range(n):
-            along = (i + 0.5) / n
-            px = cam[e, 0, 0] + along * (cam[e, 1, 0] - cam[e, 0, 0])
-            py = cam[e, 0, 1] + along * (cam[e, 1, 1] - cam[e, 0, 1])
-            pz = cam[e, 0, 2] + along * (cam[e, 1, 2] - cam[e, 0, 2])
+        for i in range(m):
+            along = (i + 0.5) / m
+            px = cam[k, 0, 0] + along * (cam[k, 1, 0] - cam[k, 0, 0])
+            py = cam[k, 0, 1] + along * (cam[k, 1, 1] - cam[k, 0, 1])
+            pz = cam[k, 0, 2] + along * (cam[k, 1, 2] - cam[k, 0, 2])
             u, v = pixel_of(K, px, py, pz)
             cu = round(raster_from_image[0, 0] * u + raster_from_image[0, 1] * v
                        + raster_from_image[0, 2])
@@ -88,9 +69,44 @@ def edge_samples(ends: np.ndarray, adjacent: np.ndarray, crease: np.ndarray,
             out_uv[s, 0], out_uv[s, 1] = u, v
             out_dir[s, 0], out_dir[s, 1] = du, dv
             out_points[s, 0], out_points[s, 1], out_points[s, 2] = px, py, pz
-            out_contour[s] = contour[e]
+            out_contour[s] = on_contour[k]
             s += 1
     return out_uv[:s], out_dir[:s], out_points[:s], out_contour[:s]
+
+
+@njit(cache=True, nogil=True)
+def _shown_edges(adjacent: np.ndarray, crease: np.ndarray, normals: np.ndarray,
+                 centres: np.ndarray, cam_from_obj: np.ndarray):
+    """(indices (n,), on the contour (n,) bool) of the edges that show at a pose: contours
+    (between a face towards the camera and one away, or on the border of one towards it)
+    and creases with a face towards it; edge_samples' arguments. Gathered first, a few
+    hundred of some thousand, so that their points then lie together in memory."""
+    # A face looks towards the camera where (R n) . (R c + t) < 0, which is n . (c + R^T t)
+    # in the object's frame: R^T t once, then three products a face.
+    qx, qy, qz = 0.0, 0.0, 0.0
+    for r in range(3):
+        qx += cam_from_obj[r, 0] * cam_from_obj[r, 3]
+        qy += cam_from_obj[r, 1] * cam_from_obj[r, 3]
+        qz += cam_from_obj[r, 2] * cam_from_obj[r, 3]
+    n_faces = normals.shape[0]
+    towards = np.empty(n_faces, np.bool_)
+    for f in range(n_faces):
+        towards[f] = (normals[f, 0] * (centres[f, 0] + qx) + normals[f, 1] * (centres[f, 1] + qy)
+                      + normals[f, 2] * (centres[f, 2] + qz)) < 0.0
+    n_edges = adjacent.shape[0]
+    shown = np.empty(n_edges, np.int64)
+    on_contour = np.empty(n_edges, np.bool_)
+    n = 0
+    for e in range(n_edges):
+        first, second = adjacent[e, 0], adjacent[e, 1]
+        fa = towards[first]
+        fb = towards[second] if second >= 0 else False
+        contour = fa != fb
+        # Bitwise, not `and` / `or`: numba compiles those chains into costly branches.
+        if contour | (crease[e] & (fa | fb)):
+            shown[n], on_contour[n] = e, contour
+            n += 1
+    return shown[:n], on_contour[:n]
 
 
 @njit(cache=True, nogil=True)
@@ -136,50 +152,6 @@ def evidence_sum(uv: np.ndarray, direction: np.ndarray, contour: np.ndarray,
         p = p_contour if contour[i] else p_crease
         total += agree * math.log(p / c) + (1.0 - agree) * math.log((1.0 - p) / (1.0 - c))
     return total
-
-
-@njit(cache=True, nogil=True)
-def score_templates(points: np.ndarray, normals: np.ndarray, angles: np.ndarray,
-                    box: np.ndarray, fx: float, fy: float, closeness: np.ndarray,
-                    gradient: np.ndarray):
-    """geometry.edge_templates.match_templates' scores (V, R), scales (V, R) and offsets
-    (V, R, 2) of the templates' points and normals (V, P, 2) at each roll of angles (R,),
-    fitted to box (x0, y0, x1, y1) through focal lengths fx, fy, on a photo's edge field
-    (closeness (H, W) = exp(-d^2 / 2 tau^2) of the distance d to its edges, gradient
-    (H, W, 2))."""
-    n_views, n_points = points.shape[0], points.shape[1]
-    h, w = closeness.shape
-    scores = np.zeros((n_views, angles.shape[0]))
-    scales = np.zeros((n_views, angles.shape[0]))
-    offsets = np.zeros((n_views, angles.shape[0], 2))
-    x = np.empty(n_points)
-    y = np.empty(n_points)
-    for r in range(angles.shape[0]):
-        c, s = math.cos(angles[r]), math.sin(angles[r])
-        for v in range(n_views):
-            low_x, high_x, low_y, high_y = np.inf, -np.inf, np.inf, -np.inf
-            for i in range(n_points):
-                x[i] = c * points[v, i, 0] - s * points[v, i, 1]
-                y[i] = s * points[v, i, 0] + c * points[v, i, 1]
-                low_x, high_x = min(low_x, x[i]), max(high_x, x[i])
-                low_y, high_y = min(low_y, y[i]), max(high_y, y[i])
-            scale = max((box[2] - box[0]) / max((high_x - low_x) * fx, 1e-9),
-                        (box[3] - box[1]) / max((high_y - low_y) * fy, 1e-9))
-            ox = (box[0] + box[2]) / 2 - scale * (low_x + high_x) / 2 * fx
-            oy = (box[1] + box[3]) / 2 - scale * (low_y + high_y) / 2 * fy
-            total = 0.0
-            for i in range(n_points):
-                col = round(x[i] * scale * fx + ox)
-                row = round(y[i] * scale * fy + oy)
-                if (col >= 0) & (col < w) & (row >= 0) & (row < h):
-                    gx, gy = gradient[row, col, 0], gradient[row, col, 1]
-                    nx, ny = normals[v, i, 0], normals[v, i, 1]
-                    cos = c * (gx * nx + gy * ny) + s * (gy * nx - gx * ny)
-                    total += closeness[row, col] * abs(cos)
-            scores[v, r] = total / n_points
-            scales[v, r] = scale
-            offsets[v, r, 0], offsets[v, r, 1] = ox, oy
-    return scores, scales, offsets
 
 
 @njit(cache=True, nogil=True)

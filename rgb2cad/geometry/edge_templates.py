@@ -15,13 +15,13 @@ on the photo's edges (the agreement of geometry.edges). No training is needed.
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from rgb2cad.geometry.edge_kernels import score_templates
 from rgb2cad.geometry.edges import MeshEdges, visible_edge_samples
+from rgb2cad.geometry.template_kernels import best_templates, roll_extremes
 
 
 def sphere_directions(count: int) -> np.ndarray:
@@ -69,6 +69,20 @@ class EdgeTemplates:
     valid: np.ndarray  # (V,) bool: any edge is visible (else the view's points are 0)
     centre: np.ndarray  # (3,) the object point on the optical axis, object frame
     depth: float  # its canonical depth, CAD units
+    _extremes: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def extremes(self, rolls: int) -> np.ndarray:
+        """(V, rolls, 4) template_kernels.roll_extremes at roll_angles(rolls), kept per count:
+        every photo fits the same boxes."""
+        if rolls not in self._extremes:
+            self._extremes[rolls] = roll_extremes(np.ascontiguousarray(self.points),
+                                                  roll_angles(rolls))
+        return self._extremes[rolls]
+
+
+def roll_angles(rolls: int) -> np.ndarray:
+    """(rolls,) the turns about the optical axis of match_templates, radians."""
+    return np.arange(rolls) * 2 * np.pi / rolls
 
 
 def edge_templates(edges: MeshEdges, centre: np.ndarray, size: float, views: int = 400,
@@ -124,31 +138,30 @@ def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
     that the box of its points fills the photo's object `box` (x0, y0, x1, y1, px) along
     the axis that the box fills more (the other may be cut by an occluder). The score is
     edge_agreement's: exp(-d^2 / 2 tau^2) x |cos| between the edge's normal and the photo's
-    gradient, averaged over the template's points. At most one match per view (scored by
-    a compiled loop, edge_kernels.score_templates, which holds no lock: `threads` threads
-    score a share of the views each)."""
-    angles = np.arange(rolls) * 2 * np.pi / rolls
+    gradient, averaged over the template's points. At most one match per view (its best
+    roll, by a compiled loop, template_kernels.best_templates, which stops summing a roll that
+    can no longer be among the `count` best and holds no lock: `threads` threads score a
+    share of the views each)."""
+    angles = roll_angles(rolls)
     closeness = field.closeness(float(tau_px))
+    extremes = templates.extremes(rolls)
     shares = np.array_split(np.arange(len(templates.points)), max(1, threads))
 
     def scored(views: np.ndarray):
-        return score_templates(templates.points[views], templates.normals[views], angles,
-                               np.asarray(box, np.float64), float(K[0, 0]), float(K[1, 1]),
-                               closeness, field.gradient)
+        return best_templates(templates.points[views], templates.normals[views],
+                              templates.valid[views], extremes[views], angles,
+                              np.asarray(box, np.float64), float(K[0, 0]), float(K[1, 1]),
+                              closeness, field.gradient, count)
 
     if len(shares) == 1:
         parts = [scored(shares[0])]
     else:
         with ThreadPoolExecutor(len(shares)) as pool:
             parts = list(pool.map(scored, shares))
-    score, scale, offset = (np.concatenate(arrays) for arrays in zip(*parts, strict=True))
-    score = np.where(templates.valid[:, None], score, 0.0)
-    best_roll = score.argmax(axis=1)
-    per_view = score[np.arange(len(score)), best_roll]
-    order = np.argsort(-per_view)[:count]
-    return [TemplateMatch(float(per_view[i]), int(i), float(angles[best_roll[i]]),
-                          float(scale[i, best_roll[i]]), offset[i, best_roll[i]].astype(float))
-            for i in order]
+    score, roll, scale, offset = (np.concatenate(arrays) for arrays in zip(*parts, strict=True))
+    order = np.argsort(-score)[:count]
+    return [TemplateMatch(float(score[i]), int(i), float(angles[roll[i]]), float(scale[i]),
+                          offset[i].astype(float)) for i in order]
 
 
 def template_pose(templates: EdgeTemplates, match: TemplateMatch, K: np.ndarray) -> np.ndarray:

@@ -39,13 +39,12 @@ def edge_pose_score(pose: np.ndarray,
                     descriptor: float, fit_power: float, region_power: float) -> float:
     """pipeline.estimate.scoring.edge_scorer's score of a pose (4, 4) with the evidence
     score: logistic(edge evidence) x (soft IoU x descriptor) ** fit_power x region **
-    region_power, 0 where no edge point is seen. The silhouette: fit_vertices (V, 3),
-    fit_faces (F, 3) drawn at side px through K_fit, front_sign fit_sign (as fill_mesh's),
-    against prob_map (c, c). The region: bins (side, side), band_px, spans (element_spans),
-    n_bins. The edges (geometry.edges.edge_kernel_arguments, ends to raster_from_image):
-    visible over a z-buffer of side zside through K_zbuf = raster_from_image @ K, sampled
-    every step_px, against the photo's closeness, gradient and chance (H, W) as
-    geometry.edges.edge_evidence's. descriptor: the descriptor fit, from Python."""
+    region_power, 0 where no edge point is seen. The silhouette and its region:
+    silhouette_scores' arguments. The edges (geometry.edges.edge_kernel_arguments, ends to
+    raster_from_image): visible over a z-buffer of side zside through K_zbuf =
+    raster_from_image @ K, sampled every step_px, against the photo's closeness, gradient
+    and chance (H, W) as geometry.edges.edge_evidence's. descriptor: the descriptor fit,
+    from Python."""
     if min_depth(ends.reshape(-1, 3), pose) <= 1e-9:
         return 0.0
     zbuf = depth_of(pose, occluder_vertices, occluder_faces, occluder_sign, K_zbuf, zside,
@@ -57,7 +56,23 @@ def edge_pose_score(pose: np.ndarray,
     llr = evidence_sum(uv, direction, contour, closeness, gradient, chance, p_contour,
                        p_crease) / norm_points
     agreement = 0.5 * (1.0 + math.tanh(0.5 * llr))
+    iou, region = silhouette_scores(pose, fit_vertices, fit_faces, fit_sign, K_fit, side,
+                                    prob_map, bins, band_px, spans, n_bins, True)
+    return agreement * (iou * descriptor) ** fit_power * region ** region_power
+
+
+@njit(cache=True, nogil=True)
+def silhouette_scores(pose: np.ndarray, fit_vertices: np.ndarray, fit_faces: np.ndarray,
+                      fit_sign: int, K_fit: np.ndarray, side: int, prob_map: np.ndarray,
+                      bins: np.ndarray, band_px: int, spans: np.ndarray, n_bins: int,
+                      region: bool) -> tuple[float, float]:
+    """(soft IoU, region agreement) of the model's silhouette at a pose (4, 4), one raster
+    for both: the mesh fit_vertices (V, 3), fit_faces (F, 3) drawn at side px through K_fit,
+    front_sign fit_sign (as fill_mesh's); the soft IoU of its cells' coverage with prob_map
+    (c, c) (pipeline.estimate.scoring.silhouette_fit's), and with `region` the agreement of its
+    rim with the colour bins (side, side) (geometry.region.region_agreement's: band_px,
+    spans from element_spans, n_bins), else 1."""
     mask = silhouette_of(pose, fit_vertices, fit_faces, fit_sign, K_fit, side)
-    fit = soft_iou_of(block_means(mask, prob_map.shape[0]), prob_map) * descriptor
-    region = rim_agreement(bins, mask, band_px, spans, n_bins, 0.0)
-    return agreement * fit ** fit_power * region ** region_power
+    iou = soft_iou_of(block_means(mask, prob_map.shape[0]), prob_map)
+    agreement = rim_agreement(bins, mask, band_px, spans, n_bins, 0.0) if region else 1.0
+    return iou, agreement

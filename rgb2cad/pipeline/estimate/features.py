@@ -42,9 +42,10 @@ class PhotoFeatures:
     K_crop: np.ndarray | None = None  # (3, 3) the network input's intrinsics
     input_size: int = 0  # the network input's side, px
     desc_map: np.ndarray | None = None  # (h, w, D) descriptors of every cell
-    # (object id, view) -> (h * w, N_v) similarities of every cell to the view's keypoints,
-    # filled by descriptor_fit as it needs them (a pose search asks for a few views often).
-    view_similarity: dict = field(default_factory=dict)
+    # What the scores of poses (scoring) read that does not depend on the pose, filled as
+    # they need it: (object id, view) -> (h * w, N_v) similarities of every cell to the
+    # view's keypoints (a pose search asks for a few views often), the silhouette's arrays.
+    score_cache: dict = field(default_factory=dict)
     crop: np.ndarray | None = None  # (S, S, 3) uint8 the colour network input (none for depth)
     box: tuple | None = None  # (x0, y0, x1, y1) the object's box in the crop, px; None: none
     edge_canny: tuple[float, float] = EdgeConfig.canny  # Canny's, for edge_field

@@ -18,7 +18,7 @@ from rgb2cad.geometry.edges import (
     edge_kernel_arguments,
 )
 from rgb2cad.geometry.region import band_spans, region_agreement
-from rgb2cad.geometry.score_kernels import edge_pose_score
+from rgb2cad.geometry.score_kernels import edge_pose_score, silhouette_scores
 from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
@@ -33,14 +33,38 @@ def fit_raster(features: PhotoFeatures, repo: ObjectRepository,
                              repo.outline_winding)
 
 
+def silhouette_arguments(features: PhotoFeatures, repo: ObjectRepository,
+                         band_px: int) -> tuple:
+    """The arguments of geometry.score_kernels.silhouette_scores after the pose, for the
+    photo's keypoint map (which there must be) and colour bins (zeros for a depth map) and
+    the repository's outline mesh (which must have faces), gathered once a photo and outline
+    (features.score_cache)."""
+    key = (repo.object_id, "silhouette", len(repo.outline_vertices), len(repo.outline_faces),
+           band_px)
+    if key not in features.score_cache:
+        side = features.fit_side
+        bins = features.colour_bins
+        features.score_cache[key] = (
+            np.ascontiguousarray(repo.outline_vertices, np.float64),
+            np.ascontiguousarray(repo.outline_faces, np.int64).reshape(-1, 3),
+            -int(repo.outline_winding),
+            scale_crop_matrix(0.0, 0.0, features.input_size, side) @ features.K_crop, side,
+            np.ascontiguousarray(features.prob_map),
+            np.zeros((side, side), np.int64) if bins is None
+            else np.ascontiguousarray(bins, np.int64), band_px, band_spans(band_px), 16 ** 3)
+    return features.score_cache[key]
+
+
 def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
                    raster: np.ndarray | None = None) -> float:
     """Soft IoU of the model's silhouette at a pose (or its fit_raster, where given) with the
-    photo's keypoint map (cells); 1 where there is no map or no outline mesh."""
+    photo's keypoint map (cells); 1 where there is no map or no outline mesh. Without a
+    raster, one compiled call (silhouette_scores), which holds no lock."""
     if features.prob_map is None or len(repo.outline_faces) == 0:
         return 1.0
     if raster is None:
-        raster = fit_raster(features, repo, cam_from_obj)
+        return silhouette_scores(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                                 *silhouette_arguments(features, repo, 0), False)[0]
     return soft_iou(cell_coverage(raster, features.prob_map.shape[0]), features.prob_map)
 
 
@@ -54,25 +78,25 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
         return 1.0
     # The nearest view with keypoints: a thin part seen end-on may leave a view none, and
     # a pose near it would score 0 however well it fits. Per photo and object, what does not
-    # depend on the pose is kept in features.view_similarity.
+    # depend on the pose is kept in features.score_cache.
     described_key = (repo.object_id, "described")
-    if described_key not in features.view_similarity:
-        features.view_similarity[described_key] = np.bincount(
+    if described_key not in features.score_cache:
+        features.score_cache[described_key] = np.bincount(
             repo.view, minlength=len(repo.view_cam_from_obj)) > 0
-    described = features.view_similarity[described_key]
+    described = features.score_cache[described_key]
     if not described.any():
         return 0.0
     nearest = nearest_rotation(cam_from_obj[:3, :3], repo.view_cam_from_obj[:, :3, :3],
                                described)
     h, w = features.desc_map.shape[:2]
     key = (repo.object_id, nearest)
-    if key not in features.view_similarity:
+    if key not in features.score_cache:
         sel = np.flatnonzero(repo.view == nearest)
-        features.view_similarity[key] = (
+        features.score_cache[key] = (
             np.ascontiguousarray(repo.xyz[sel], dtype=np.float64),
             np.ascontiguousarray(features.desc_map.reshape(h * w, -1) @ repo.descriptors[sel].T,
                                  dtype=np.float64))
-    xyz, similarity = features.view_similarity[key]
+    xyz, similarity = features.score_cache[key]
     total = projected_similarity(xyz, np.ascontiguousarray(cam_from_obj, dtype=np.float64),
                                  np.ascontiguousarray(features.K_crop, dtype=np.float64),
                                  features.input_size / w, h, w, similarity)
@@ -97,13 +121,16 @@ def region_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np
                config: EstimateConfig, raster: np.ndarray | None = None) -> float:
     """The region agreement (geometry.region) of the model's silhouette at a pose (or its
     fit_raster, where given) with the colour crop, ** RegionConfig.power; 1 where it does
-    not apply."""
+    not apply. Without a raster, one compiled call (silhouette_scores)."""
     if not region_applies(features, repo, config):
         return 1.0
+    band = config.region.band_px
     if raster is None:
-        raster = fit_raster(features, repo, cam_from_obj)
-    return region_agreement(features.colour_bins, raster, config.region.band_px) \
-        ** config.region.power
+        agreement = silhouette_scores(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                                      *silhouette_arguments(features, repo, band), True)[1]
+    else:
+        agreement = region_agreement(features.colour_bins, raster, band)
+    return agreement ** config.region.power
 
 
 def _evidence_norm(features: PhotoFeatures) -> float:
@@ -181,16 +208,8 @@ def _compiled_edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges
     (geometry.score_kernels.edge_pose_score; the descriptor fit stays in Python, which
     keeps its per-view similarities), the arrays it reads gathered once."""
     field = features.edge_field
-    side = features.fit_side
-    band = config.region.band_px
-    f64, i64 = np.float64, np.int64
     fixed = (
-        np.ascontiguousarray(repo.outline_vertices, f64),
-        np.ascontiguousarray(repo.outline_faces, i64), -int(repo.outline_winding),
-        scale_crop_matrix(0.0, 0.0, features.input_size, side) @ features.K_crop, side,
-        np.ascontiguousarray(features.prob_map),
-        np.ascontiguousarray(features.colour_bins, i64), band, band_spans(band),
-        16 ** 3,
+        *silhouette_arguments(features, repo, config.region.band_px),
         # The edge field's side, as edge_evidence's.
         *edge_kernel_arguments(edges, features.K_crop, field.distance.shape[0]),
         float(hidden_edge_depth(repo)),
