@@ -55,16 +55,24 @@ def silhouette_arguments(features: PhotoFeatures, repo: ObjectRepository,
     return features.score_cache[key]
 
 
+def _compiled_silhouette(features: PhotoFeatures, repo: ObjectRepository,
+                         cam_from_obj: np.ndarray, band_px: int | None) -> tuple[float, float]:
+    """silhouette_scores at a pose, one compiled call that holds no lock: (soft IoU, region
+    agreement of the rim band_px wide; 1 for None)."""
+    return silhouette_scores(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                             *silhouette_arguments(features, repo, band_px or 0),
+                             band_px is not None)
+
+
 def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
                    raster: np.ndarray | None = None) -> float:
     """Soft IoU of the model's silhouette at a pose (or its fit_raster, where given) with the
     photo's keypoint map (cells); 1 where there is no map or no outline mesh. Without a
-    raster, one compiled call (silhouette_scores), which holds no lock."""
+    raster, one compiled call (_compiled_silhouette)."""
     if features.prob_map is None or len(repo.outline_faces) == 0:
         return 1.0
     if raster is None:
-        return silhouette_scores(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
-                                 *silhouette_arguments(features, repo, 0), False)[0]
+        return _compiled_silhouette(features, repo, cam_from_obj, None)[0]
     return soft_iou(cell_coverage(raster, features.prob_map.shape[0]), features.prob_map)
 
 
@@ -121,15 +129,12 @@ def region_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np
                config: EstimateConfig, raster: np.ndarray | None = None) -> float:
     """The region agreement (geometry.region) of the model's silhouette at a pose (or its
     fit_raster, where given) with the colour crop, ** RegionConfig.power; 1 where it does
-    not apply. Without a raster, one compiled call (silhouette_scores)."""
+    not apply. Without a raster, one compiled call (_compiled_silhouette)."""
     if not region_applies(features, repo, config):
         return 1.0
     band = config.region.band_px
-    if raster is None:
-        agreement = silhouette_scores(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
-                                      *silhouette_arguments(features, repo, band), True)[1]
-    else:
-        agreement = region_agreement(features.colour_bins, raster, band)
+    agreement = (_compiled_silhouette(features, repo, cam_from_obj, band)[1] if raster is None
+                 else region_agreement(features.colour_bins, raster, band))
     return agreement ** config.region.power
 
 
