@@ -54,6 +54,10 @@ def test_export_stores_what_estimation_derives_and_a_reader_uses_it(repo, tmp_pa
     a = kept.templates(stored, edges, fit, views, config.templates.points)
     b = computed.templates(bare, edges, fit, views, config.templates.points)
     np.testing.assert_array_equal(a.points, b.points)
+    # The roll boxes' bounding points come stored, for the default roll count.
+    rolls = config.templates.rolls
+    assert rolls in a._extremes and not b._extremes
+    np.testing.assert_array_equal(a.extremes(rolls), b.extremes(rolls))
     np.testing.assert_array_equal(kept.edges(stored, edges, fit).triangles,
                                   computed.edges(bare, edges, fit).triangles)
     # Another version of the derived group is not read: estimation computes instead.

@@ -6,7 +6,9 @@ import numpy as np
 
 from rgb2cad.geometry.edge_kernels import edge_samples, evidence_sum
 from rgb2cad.geometry.raster_kernels import (
+    bounding_sphere,
     fill_mesh,
+    in_front,
     min_depth,
     project_vertices,
     z_buffer_mesh,
@@ -56,6 +58,29 @@ def test_the_z_buffer_of_a_slanted_plane_interpolates_depth_as_one_over_z():
     np.testing.assert_allclose(depth[5, :8], 2.0 / (1.0 - (u - 4.5) / 10.0))
     assert (depth[:, 8:] == 0).all()
     assert min_depth(v, np.eye(4)) == 1.0
+
+
+def test_in_front_is_the_least_depth_above_near_with_or_without_the_points():
+    """in_front tells what min_depth does, whether its sphere decides (the points far in
+    front, or behind) or the points must (the sphere across the near plane)."""
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(500, 3)) * [1.0, 2.0, 0.5] + [0.3, -0.2, 0.1]
+    sphere = bounding_sphere(points)
+    assert (np.linalg.norm(points - sphere[:3], axis=1) <= sphere[3]).all()
+    told = set()
+    for depth in (-5.0, 0.5, 1.0, 1.5, 2.0, 2.2, 3.0, 50.0):
+        for _ in range(20):
+            pose = np.eye(4)
+            pose[:3, :3] = cv2.Rodrigues(rng.normal(size=3))[0]
+            pose[:3, 3] = [rng.normal(), rng.normal(), depth]
+            expected = min_depth(points, pose) > 1e-9
+            told.add(expected)
+            assert in_front(points, sphere, pose, 1e-9) == expected
+    assert told == {True, False}
+    # Exactly at the plane, a point counts as behind it, as min_depth's test has it.
+    on_plane = np.array([[0.0, 0.0, 1e-9], [0.0, 0.0, 5.0]])
+    assert not in_front(on_plane, bounding_sphere(on_plane), np.eye(4), 1e-9)
+    assert in_front(np.zeros((0, 3)), bounding_sphere(np.zeros((0, 3))), np.eye(4), 1e-9)
 
 
 def test_a_square_seen_face_on_gives_its_outline_sampled_every_step():

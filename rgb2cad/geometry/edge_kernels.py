@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-from rgb2cad.geometry.raster_kernels import depth_of, min_depth, pixel_of, transform_point
+from rgb2cad.geometry.raster_kernels import depth_of, in_front, pixel_of, transform_point
 
 
 @njit(cache=True, nogil=True)
@@ -269,8 +269,9 @@ def _reprojection_error(points: np.ndarray, pixels: np.ndarray, K: np.ndarray,
 
 @njit(cache=True, nogil=True)
 def edge_icp(distance: np.ndarray, gradient: np.ndarray, nearest: np.ndarray,
-             ends: np.ndarray, adjacent: np.ndarray, crease: np.ndarray, normals: np.ndarray,
-             centres: np.ndarray, occluder_vertices: np.ndarray, occluder_faces: np.ndarray,
+             ends: np.ndarray, ends_sphere: np.ndarray, adjacent: np.ndarray,
+             crease: np.ndarray, normals: np.ndarray, centres: np.ndarray,
+             occluder_vertices: np.ndarray, occluder_faces: np.ndarray,
              occluder_sign: int, K: np.ndarray, K_zbuf: np.ndarray, zside: int,
              raster_from_image: np.ndarray, step_px: float, depth_tolerance: float,
              cam_from_obj: np.ndarray, iterations: int, start_px: float, end_px: float,
@@ -284,7 +285,7 @@ def edge_icp(distance: np.ndarray, gradient: np.ndarray, nearest: np.ndarray,
     end_points = ends.reshape(-1, 3)
     for k in range(iterations):
         radius = start_px * (end_px / start_px) ** (k / max(iterations - 1, 1))
-        if min_depth(end_points, pose) <= 1e-9:
+        if not in_front(end_points, ends_sphere, pose, 1e-9):
             break
         zbuf = depth_of(pose, occluder_vertices, occluder_faces, occluder_sign, K_zbuf, zside,
                         zside)

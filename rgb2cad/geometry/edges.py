@@ -14,13 +14,14 @@ orientation, a sharp test of a pose where a silhouette on the 16 x 16 cell grid 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
 
 from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.edge_kernels import edge_icp, edge_samples, evidence_sum
-from rgb2cad.geometry.raster_kernels import depth_of, min_depth
+from rgb2cad.geometry.raster_kernels import bounding_sphere, depth_of, min_depth
 from rgb2cad.geometry.silhouette import mesh_winding
 
 EDGE_STEP_PX = 2.0  # visible_edge_samples' default spacing of the edge points, px
@@ -39,6 +40,12 @@ class MeshEdges:
     vertices: np.ndarray  # (P', 3) the occluder mesh of the visibility raster
     triangles: np.ndarray  # (F', 3)
     winding: int = 0  # the occluder's geometry.silhouette.mesh_winding
+
+    @cached_property
+    def ends_sphere(self) -> np.ndarray:
+        """(4,) the end points' bounding sphere (raster_kernels.bounding_sphere), computed
+        once: every score and ICP step of a search asks for it."""
+        return bounding_sphere(self.ends)
 
 
 def mesh_edges(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 45.0,
@@ -116,7 +123,8 @@ def edge_kernel_arguments(edges: MeshEdges, K: np.ndarray, size: int,
                           step_px: float = EDGE_STEP_PX,
                           raster_scale: int = EDGE_RASTER_SCALE) -> tuple:
     """The compiled edge loops' view of a model's edges in an image of side `size` px with
-    intrinsics K (3, 3), in their types: (ends (E, 2, 3), adjacent faces (E, 2), crease (E,),
+    intrinsics K (3, 3), in their types: (ends (E, 2, 3), their bounding sphere (4,)
+    (raster_kernels.bounding_sphere), adjacent faces (E, 2), crease (E,),
     face normals and centres (F, 3), the occluder's vertices (V, 3), faces (T, 3) and front
     sign, K, K_zbuf = raster_from_image @ K, the z-buffer's side zside = size / raster_scale,
     raster_from_image (3, 3), step_px), as edge_kernels.edge_samples, edge_icp and
@@ -130,7 +138,8 @@ def edge_kernel_arguments(edges: MeshEdges, K: np.ndarray, size: int,
     K = f64(K)
     zside = max(1, size // raster_scale)
     raster_from_image = scale_crop_matrix(0.0, 0.0, size, zside)
-    return (f64(edges.ends), i64(edges.faces), np.ascontiguousarray(edges.crease, dtype=bool),
+    return (f64(edges.ends), edges.ends_sphere, i64(edges.faces),
+            np.ascontiguousarray(edges.crease, dtype=bool),
             f64(edges.normals), f64(edges.centres), f64(edges.vertices),
             i64(edges.triangles).reshape(-1, 3), -int(edges.winding), K,
             raster_from_image @ K, zside, raster_from_image, float(step_px))
@@ -155,8 +164,8 @@ def visible_edge_samples(edges: MeshEdges, K: np.ndarray, cam_from_obj: np.ndarr
         empty = (np.zeros((0, 2)), np.zeros((0, 2)))
         empty += (np.zeros((0, 3)),) if with_points else ()
         return empty + ((np.zeros(0, bool),) if with_contour else ())
-    (ends, adjacent, crease, normals, centres, occluder_vertices, occluder_faces, occluder_sign,
-     K, K_zbuf, zside, raster_from_image, step_px) = edge_kernel_arguments(
+    (ends, _, adjacent, crease, normals, centres, occluder_vertices, occluder_faces,
+     occluder_sign, K, K_zbuf, zside, raster_from_image, step_px) = edge_kernel_arguments(
         edges, K, size, step_px, raster_scale)
     zbuf = depth_of(cam_from_obj, occluder_vertices, occluder_faces, occluder_sign, K_zbuf,
                     zside, zside)

@@ -177,6 +177,33 @@ def min_depth(points: np.ndarray, cam_from_obj: np.ndarray) -> float:
 
 
 @njit(cache=True, nogil=True)
+def in_front(points: np.ndarray, sphere: np.ndarray, cam_from_obj: np.ndarray,
+             near: float) -> bool:
+    """min_depth(points (N, 3), cam_from_obj (4, 4)) > near, told without the points where
+    their bounding sphere (4,) (centre, radius: bounding_sphere) lies beyond near with room
+    to spare: a search's poses are all in front, and the points are thousands."""
+    row = cam_from_obj[2]
+    centre_z = row[0] * sphere[0] + row[1] * sphere[1] + row[2] * sphere[2] + row[3]
+    # A point's z is at least the centre's less radius x |row| (Cauchy-Schwarz); the margin
+    # is far above the rounding of either sum.
+    reach = sphere[3] * math.sqrt(row[0] ** 2 + row[1] ** 2 + row[2] ** 2)
+    margin = 1e-9 * (abs(centre_z) + reach + abs(row[3]) + 1.0)
+    if centre_z - reach - margin > near:
+        return True
+    return min_depth(points, cam_from_obj) > near
+
+
+def bounding_sphere(points: np.ndarray) -> np.ndarray:
+    """(4,) float64 a sphere holding every point (N, 3): its bounding box's centre and the
+    farthest point's distance from it (in_front's); radius inf for none."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return np.array([0.0, 0.0, 0.0, np.inf])
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    return np.append(centre, np.sqrt(((points - centre) ** 2).sum(axis=1).max()))
+
+
+@njit(cache=True, nogil=True)
 def block_means(mask: np.ndarray, cells: int) -> np.ndarray:
     """(cells, cells) the mean of each k x k block of mask (S, S) bool, S = k x cells."""
     k = mask.shape[0] // cells

@@ -13,11 +13,16 @@ import math
 import numpy as np
 from numba import njit
 
-from rgb2cad.geometry.edge_kernels import edge_samples, evidence_sum
+from rgb2cad.geometry.edge_kernels import (
+    edge_samples,
+    evidence_sum,
+    nearest_rotation,
+    projected_similarity,
+)
 from rgb2cad.geometry.raster_kernels import (
     block_means,
     depth_of,
-    min_depth,
+    in_front,
     rim_agreement,
     silhouette_of,
     soft_iou_of,
@@ -29,23 +34,26 @@ def edge_pose_score(pose: np.ndarray,
                     fit_vertices: np.ndarray, fit_faces: np.ndarray, fit_sign: int,
                     K_fit: np.ndarray, side: int, prob_map: np.ndarray,
                     bins: np.ndarray, band_px: int, spans: np.ndarray, n_bins: int,
-                    ends: np.ndarray, adjacent: np.ndarray,
+                    ends: np.ndarray, ends_sphere: np.ndarray, adjacent: np.ndarray,
                     crease: np.ndarray, normals: np.ndarray, centres: np.ndarray,
                     occluder_vertices: np.ndarray, occluder_faces: np.ndarray,
                     occluder_sign: int, K: np.ndarray, K_zbuf: np.ndarray, zside: int,
                     raster_from_image: np.ndarray, step_px: float, depth_tolerance: float,
                     closeness: np.ndarray, gradient: np.ndarray, chance: np.ndarray,
                     p_contour: float, p_crease: float, norm_points: float,
-                    descriptor: float, fit_power: float, region_power: float) -> float:
+                    view_rotations: np.ndarray, described: np.ndarray, offsets: np.ndarray,
+                    xyz: np.ndarray, similarity: np.ndarray, K_desc: np.ndarray,
+                    stride: float, h: int, w: int,
+                    fit_power: float, region_power: float) -> float:
     """pipeline.estimate.scoring.edge_scorer's score of a pose (4, 4) with the evidence
-    score: logistic(edge evidence) x (soft IoU x descriptor) ** fit_power x region **
+    score: logistic(edge evidence) x (soft IoU x descriptor fit) ** fit_power x region **
     region_power, 0 where no edge point is seen. The silhouette and its region:
     silhouette_scores' arguments. The edges (geometry.edges.edge_kernel_arguments, ends to
     raster_from_image): visible over a z-buffer of side zside through K_zbuf =
     raster_from_image @ K, sampled every step_px, against the photo's closeness, gradient
-    and chance (H, W) as geometry.edges.edge_evidence's. descriptor: the descriptor fit,
-    from Python."""
-    if min_depth(ends.reshape(-1, 3), pose) <= 1e-9:
+    and chance (H, W) as geometry.edges.edge_evidence's. The descriptor fit:
+    descriptor_score's arguments (view_rotations to w)."""
+    if not in_front(ends.reshape(-1, 3), ends_sphere, pose, 1e-9):
         return 0.0
     zbuf = depth_of(pose, occluder_vertices, occluder_faces, occluder_sign, K_zbuf, zside,
                     zside)
@@ -58,7 +66,30 @@ def edge_pose_score(pose: np.ndarray,
     agreement = 0.5 * (1.0 + math.tanh(0.5 * llr))
     iou, region = silhouette_scores(pose, fit_vertices, fit_faces, fit_sign, K_fit, side,
                                     prob_map, bins, band_px, spans, n_bins, True)
+    descriptor = descriptor_score(pose, view_rotations, described, offsets, xyz, similarity,
+                                  K_desc, stride, h, w)
     return agreement * (iou * descriptor) ** fit_power * region ** region_power
+
+
+@njit(cache=True, nogil=True)
+def descriptor_score(pose: np.ndarray, view_rotations: np.ndarray, described: np.ndarray,
+                     offsets: np.ndarray, xyz: np.ndarray, similarity: np.ndarray,
+                     K: np.ndarray, stride: float, h: int, w: int) -> float:
+    """pipeline.estimate.scoring.descriptor_fit of a pose (4, 4): of the repository view
+    whose rotation (view_rotations (V, 3, 3)) is nearest the pose's among the described
+    (V,) ones (those with keypoints), the mean similarity of its keypoints xyz[offsets[v]:
+    offsets[v + 1]] (N, 3), object frame, to the photo's descriptors in the cell (of
+    `stride` px, h x w of them, through K (3, 3)) each projects into (similarity (h * w,
+    N), 0 off the grid), at least 0; 1 without views, 0 where none has keypoints."""
+    if view_rotations.shape[0] == 0:
+        return 1.0
+    nearest = nearest_rotation(pose[:3, :3], view_rotations, described)
+    if nearest < 0:
+        return 0.0
+    start, stop = offsets[nearest], offsets[nearest + 1]
+    total = projected_similarity(xyz[start:stop], pose, K, stride, h, w,
+                                 similarity[:, start:stop])
+    return max(0.0, total / (stop - start))
 
 
 @njit(cache=True, nogil=True)

@@ -43,8 +43,8 @@ class PhotoFeatures:
     input_size: int = 0  # the network input's side, px
     desc_map: np.ndarray | None = None  # (h, w, D) descriptors of every cell
     # What the scores of poses (scoring) read that does not depend on the pose, filled as
-    # they need it: (object id, view) -> (h * w, N_v) similarities of every cell to the
-    # view's keypoints (a pose search asks for a few views often), the silhouette's arrays.
+    # they need it, per object: the similarities of every cell to every keypoint with the
+    # views' rotations (the descriptor fit's), the silhouette's arrays.
     score_cache: dict = field(default_factory=dict)
     crop: np.ndarray | None = None  # (S, S, 3) uint8 the colour network input (none for depth)
     box: tuple | None = None  # (x0, y0, x1, y1) the object's box in the crop, px; None: none

@@ -86,8 +86,11 @@ class OutlineCache:
         """Edge templates (geometry.edge_templates) of edges(max_faces, occluder_faces,
         crease_deg) about the outline's box centre."""
         def decode(d):
+            # The roll boxes' bounding points, where export stored them (per roll count).
+            extremes = {int(key.split("-")[1]): np.asarray(value, np.int64)
+                        for key, value in d.items() if key.startswith("extremes-")}
             return EdgeTemplates(d["rotations"], d["points"], d["normals"], d["valid"],
-                                 d["centre"], float(d["depth"]))
+                                 d["centre"], float(d["depth"]), extremes)
 
         name = _name("templates", max_faces, occluder_faces, views, points, float(crease_deg))
         return self._get(repo, name, lambda: edge_templates(
@@ -118,5 +121,6 @@ def derive(repo: ObjectRepository, config) -> dict[str, dict[str, np.ndarray]]:
         t = cache.templates(repo, faces, fit, settings.views, settings.points, crease)
         out[_name("templates", faces, fit, settings.views, settings.points, crease)] = {
             "rotations": t.rotations, "points": t.points, "normals": t.normals,
-            "valid": t.valid, "centre": t.centre, "depth": np.float64(t.depth)}
+            "valid": t.valid, "centre": t.centre, "depth": np.float64(t.depth),
+            f"extremes-{settings.rolls}": t.extremes(settings.rolls).astype(np.int32)}
     return out

@@ -9,7 +9,6 @@ import numpy as np
 
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.crop import scale_crop_matrix
-from rgb2cad.geometry.edge_kernels import nearest_rotation, projected_similarity
 from rgb2cad.geometry.edges import (
     MeshEdges,
     chance_agreement,
@@ -18,7 +17,11 @@ from rgb2cad.geometry.edges import (
     edge_kernel_arguments,
 )
 from rgb2cad.geometry.region import band_spans, region_agreement
-from rgb2cad.geometry.score_kernels import edge_pose_score, silhouette_scores
+from rgb2cad.geometry.score_kernels import (
+    descriptor_score,
+    edge_pose_score,
+    silhouette_scores,
+)
 from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
@@ -76,39 +79,44 @@ def silhouette_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj
     return soft_iou(cell_coverage(raster, features.prob_map.shape[0]), features.prob_map)
 
 
+def descriptor_arguments(features: PhotoFeatures, repo: ObjectRepository) -> tuple:
+    """The arguments of geometry.score_kernels.descriptor_score after the pose, gathered once
+    a photo and object (features.score_cache): the repository views' rotations, which have
+    keypoints, the keypoints grouped by view (offsets (V + 1,) into xyz (N, 3)), the
+    similarity (h * w, N) of every cell of the photo's descriptor map to each, and the
+    cells' camera; no views (descriptor fit 1) where there is no map."""
+    key = (repo.object_id, "descriptors")
+    if key not in features.score_cache:
+        views = len(repo.view_cam_from_obj) if features.desc_map is not None else 0
+        if views == 0:
+            features.score_cache[key] = (np.zeros((0, 3, 3)), np.zeros(0, bool),
+                                         np.zeros(1, np.int64), np.zeros((0, 3)),
+                                         np.zeros((0, 0)), np.eye(3), 1.0, 0, 0)
+            return features.score_cache[key]
+        h, w = features.desc_map.shape[:2]
+        counts = np.bincount(repo.view, minlength=views)
+        order = np.argsort(repo.view, kind="stable")  # each view's keypoints in file order
+        features.score_cache[key] = (
+            np.ascontiguousarray(repo.view_cam_from_obj[:, :3, :3], dtype=np.float64),
+            counts > 0, np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+            np.ascontiguousarray(repo.xyz[order], dtype=np.float64),
+            np.ascontiguousarray(features.desc_map.reshape(h * w, -1)
+                                 @ repo.descriptors[order].T, dtype=np.float64),
+            np.ascontiguousarray(features.K_crop, dtype=np.float64),
+            float(features.input_size / w), h, w)
+    return features.score_cache[key]
+
+
 def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
                    cam_from_obj: np.ndarray) -> float:
     """How well the photo's descriptors agree with the model's at a pose: the keypoints of the
     repository view nearest the pose (of those with keypoints), projected into the photo's
     cells, against the descriptors there; the mean similarity (points off the grid count 0),
-    at least 0. 1 where there is no map."""
-    if features.desc_map is None or len(repo.view_cam_from_obj) == 0:
-        return 1.0
+    at least 0. 1 where there is no map. One compiled call (score_kernels.descriptor_score)."""
     # The nearest view with keypoints: a thin part seen end-on may leave a view none, and
-    # a pose near it would score 0 however well it fits. Per photo and object, what does not
-    # depend on the pose is kept in features.score_cache.
-    described_key = (repo.object_id, "described")
-    if described_key not in features.score_cache:
-        features.score_cache[described_key] = np.bincount(
-            repo.view, minlength=len(repo.view_cam_from_obj)) > 0
-    described = features.score_cache[described_key]
-    if not described.any():
-        return 0.0
-    nearest = nearest_rotation(cam_from_obj[:3, :3], repo.view_cam_from_obj[:, :3, :3],
-                               described)
-    h, w = features.desc_map.shape[:2]
-    key = (repo.object_id, nearest)
-    if key not in features.score_cache:
-        sel = np.flatnonzero(repo.view == nearest)
-        features.score_cache[key] = (
-            np.ascontiguousarray(repo.xyz[sel], dtype=np.float64),
-            np.ascontiguousarray(features.desc_map.reshape(h * w, -1) @ repo.descriptors[sel].T,
-                                 dtype=np.float64))
-    xyz, similarity = features.score_cache[key]
-    total = projected_similarity(xyz, np.ascontiguousarray(cam_from_obj, dtype=np.float64),
-                                 np.ascontiguousarray(features.K_crop, dtype=np.float64),
-                                 features.input_size / w, h, w, similarity)
-    return max(0.0, total / len(xyz))
+    # a pose near it would score 0 however well it fits.
+    return descriptor_score(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                            *descriptor_arguments(features, repo))
 
 
 def pose_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
@@ -210,8 +218,8 @@ def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
 def _compiled_edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
                           config: EstimateConfig, tau_px: float):
     """edge_scorer's evidence score as one compiled call a pose
-    (geometry.score_kernels.edge_pose_score; the descriptor fit stays in Python, which
-    keeps its per-view similarities), the arrays it reads gathered once."""
+    (geometry.score_kernels.edge_pose_score, the descriptor fit included), the arrays it
+    reads gathered once."""
     field = features.edge_field
     fixed = (
         *silhouette_arguments(features, repo, config.region.band_px),
@@ -221,12 +229,10 @@ def _compiled_edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges
         field.closeness(float(tau_px)), np.ascontiguousarray(field.gradient),
         np.ascontiguousarray(chance_agreement(field, tau_px)),
         float(config.edges.show[0]), float(config.edges.show[1]),
-        float(_evidence_norm(features)))
-    power, region_power = float(config.edges.fit_power), float(config.region.power)
+        float(_evidence_norm(features)), *descriptor_arguments(features, repo),
+        float(config.edges.fit_power), float(config.region.power))
 
     def score(pose):
-        pose = np.ascontiguousarray(pose, dtype=np.float64)
-        return float(edge_pose_score(pose, *fixed, descriptor_fit(features, repo, pose),
-                                     power, region_power))
+        return float(edge_pose_score(np.ascontiguousarray(pose, dtype=np.float64), *fixed))
 
     return score
