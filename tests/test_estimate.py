@@ -58,6 +58,15 @@ def test_export_stores_what_estimation_derives_and_a_reader_uses_it(repo, tmp_pa
     rolls = config.templates.rolls
     assert rolls in a._extremes and not b._extremes
     np.testing.assert_array_equal(a.extremes(rolls), b.extremes(rolls))
+    # Stored indices beyond the templates' points (a damaged file) are computed instead.
+    name = next(n for n in stored.derived if n.startswith("templates"))
+    broken = {**stored.derived[name]}
+    broken[f"extremes-{rolls}"] = broken[f"extremes-{rolls}"] + 1000
+    damaged = repository.ObjectRepository(
+        **{**stored.__dict__, "derived": {**stored.derived, name: broken}})
+    c = OutlineCache().templates(damaged, edges, fit, views, config.templates.points)
+    assert not c._extremes
+    np.testing.assert_array_equal(c.extremes(rolls), b.extremes(rolls))
     np.testing.assert_array_equal(kept.edges(stored, edges, fit).triangles,
                                   computed.edges(bare, edges, fit).triangles)
     # Another version of the derived group is not read: estimation computes instead.

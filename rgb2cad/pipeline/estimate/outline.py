@@ -86,9 +86,14 @@ class OutlineCache:
         """Edge templates (geometry.edge_templates) of edges(max_faces, occluder_faces,
         crease_deg) about the outline's box centre."""
         def decode(d):
-            # The roll boxes' bounding points, where export stored them (per roll count).
+            # The roll boxes' bounding points, where export stored them (per roll count);
+            # the compiled loops do not check indices, so one that does not fit is computed.
+            views, points = d["points"].shape[:2]
             extremes = {int(key.split("-")[1]): np.asarray(value, np.int64)
                         for key, value in d.items() if key.startswith("extremes-")}
+            extremes = {rolls: value for rolls, value in extremes.items()
+                        if value.shape == (views, rolls, 4)
+                        and (value.size == 0 or 0 <= value.min() <= value.max() < points)}
             return EdgeTemplates(d["rotations"], d["points"], d["normals"], d["valid"],
                                  d["centre"], float(d["depth"]), extremes)
 
