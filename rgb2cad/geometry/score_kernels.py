@@ -83,6 +83,8 @@ def descriptor_score(pose: np.ndarray, view_rotations: np.ndarray, described: np
     N), 0 off the grid), at least 0; 1 without views, 0 where none has keypoints."""
     if view_rotations.shape[0] == 0:
         return 1.0
+    # The nearest view with keypoints: a thin part seen end-on may leave a view none, and
+    # a pose near it would score 0 however well it fits.
     nearest = nearest_rotation(pose[:3, :3], view_rotations, described)
     if nearest < 0:
         return 0.0

@@ -87,24 +87,26 @@ def descriptor_arguments(features: PhotoFeatures, repo: ObjectRepository) -> tup
     cells' camera; no views (descriptor fit 1) where there is no map."""
     key = (repo.object_id, "descriptors")
     if key not in features.score_cache:
-        views = len(repo.view_cam_from_obj) if features.desc_map is not None else 0
-        if views == 0:
-            features.score_cache[key] = (np.zeros((0, 3, 3)), np.zeros(0, bool),
-                                         np.zeros(1, np.int64), np.zeros((0, 3)),
-                                         np.zeros((0, 0)), np.eye(3), 1.0, 0, 0)
-            return features.score_cache[key]
-        h, w = features.desc_map.shape[:2]
-        counts = np.bincount(repo.view, minlength=views)
-        order = np.argsort(repo.view, kind="stable")  # each view's keypoints in file order
-        features.score_cache[key] = (
-            np.ascontiguousarray(repo.view_cam_from_obj[:, :3, :3], dtype=np.float64),
+        features.score_cache[key] = _descriptor_arrays(features, repo)
+    return features.score_cache[key]
+
+
+def _descriptor_arrays(features: PhotoFeatures, repo: ObjectRepository) -> tuple:
+    """descriptor_arguments' arrays, computed."""
+    views = len(repo.view_cam_from_obj) if features.desc_map is not None else 0
+    if views == 0:
+        return (np.zeros((0, 3, 3)), np.zeros(0, bool), np.zeros(1, np.int64),
+                np.zeros((0, 3)), np.zeros((0, 0)), np.eye(3), 1.0, 0, 0)
+    h, w = features.desc_map.shape[:2]
+    counts = np.bincount(repo.view, minlength=views)
+    order = np.argsort(repo.view, kind="stable")  # each view's keypoints in file order
+    return (np.ascontiguousarray(repo.view_cam_from_obj[:, :3, :3], dtype=np.float64),
             counts > 0, np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
             np.ascontiguousarray(repo.xyz[order], dtype=np.float64),
             np.ascontiguousarray(features.desc_map.reshape(h * w, -1)
                                  @ repo.descriptors[order].T, dtype=np.float64),
             np.ascontiguousarray(features.K_crop, dtype=np.float64),
             float(features.input_size / w), h, w)
-    return features.score_cache[key]
 
 
 def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
@@ -113,8 +115,6 @@ def descriptor_fit(features: PhotoFeatures, repo: ObjectRepository,
     repository view nearest the pose (of those with keypoints), projected into the photo's
     cells, against the descriptors there; the mean similarity (points off the grid count 0),
     at least 0. 1 where there is no map. One compiled call (score_kernels.descriptor_score)."""
-    # The nearest view with keypoints: a thin part seen end-on may leave a view none, and
-    # a pose near it would score 0 however well it fits.
     return descriptor_score(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
                             *descriptor_arguments(features, repo))
 
