@@ -38,7 +38,8 @@ def test_summary_hand_computed():
     assert s["med_err"] == pytest.approx(1.0)
 
 
-def test_pnp_recovers_a_known_pose():
+@pytest.mark.parametrize("local_optimisation", [False, True])
+def test_pnp_recovers_a_known_pose(local_optimisation):
     rng = np.random.default_rng(0)
     K = intrinsics_from_fov(640, 60.0)
     K[1, 2] = 239.5
@@ -46,7 +47,8 @@ def test_pnp_recovers_a_known_pose():
     points = rng.uniform(-0.3, 0.3, (60, 3))
     pixels = project(K, pose, points)
     pixels[:15] = rng.uniform(0, 480, (15, 2))  # a quarter are outliers
-    result = solve_pnp_ransac(points, pixels, K, threshold_px=2.0)
+    result = solve_pnp_ransac(points, pixels, K, threshold_px=2.0,
+                              local_optimisation=local_optimisation)
     assert result.ok and len(result.inliers) >= 45
     np.testing.assert_allclose(result.cam_from_obj, pose, atol=1e-6)
 

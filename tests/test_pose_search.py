@@ -34,6 +34,15 @@ def test_the_moves_shift_along_the_camera_axes_and_the_ray():
                                1.1 * pose[:3, 3], atol=1e-12)
 
 
+def test_the_turns_are_about_the_camera_axes_through_the_centre():
+    pose, centre = _pose(), np.array([0.1, -0.2, 0.3])
+    for move in range(3):
+        for angle in (0.3, -1.2):
+            expected = turned_about(pose, centre, cv2.Rodrigues(np.eye(3)[move] * angle)[0])
+            np.testing.assert_allclose(moved_pose(pose, centre, move, angle, 0.5), expected,
+                                       atol=1e-12)
+
+
 def test_local_search_climbs_to_the_best_pose_from_20_degrees_away():
     target, centre = _pose(), np.array([0.1, -0.2, 0.3])
     depth = target[2, 3]

@@ -18,13 +18,18 @@ class PnPResult:
 
 def solve_pnp_ransac(points_obj: np.ndarray, pixels: np.ndarray, K: np.ndarray,
                      threshold_px: float, iterations: int = 2000, min_inliers: int = 6,
-                     refine: bool = True, seed: int = 0) -> PnPResult:
+                     refine: bool = True, seed: int = 0,
+                     local_optimisation: bool = False) -> PnPResult:
     """cam_from_obj from object points (N, 3) seen at pixels (N, 2) (OpenCV pixel centres).
 
     OpenCV's USAC (local optimisation, MSAC scoring; a reprojection error below threshold_px)
     then Levenberg-Marquardt on the inliers. USAC stops early on good data and gives up fast
     on bad data: 3 ms instead of 77 ms for classic RANSAC with EPnP on 150 matches of which
     30% are inliers (benchmarks/estimate.py). Fewer than min_inliers inliers is not ok.
+    local_optimisation: USAC's inner local optimisation (PnP on samples of 14 inliers at each
+    better model), which is most of its time on the few dozen matches of a photo's crop (8
+    against 2 ms) and, before the Levenberg-Marquardt on the inliers, hardly changes a pose
+    (docs/benchmarks.md).
     """
     n = len(points_obj)
     need = max(4, min_inliers)
@@ -38,6 +43,7 @@ def solve_pnp_ransac(points_obj: np.ndarray, pixels: np.ndarray, K: np.ndarray,
     params.maxIterations = int(iterations)
     params.confidence = 0.999
     params.randomGeneratorState = int(seed)
+    params.loMethod = cv2.LOCAL_OPTIM_INNER_LO if local_optimisation else cv2.LOCAL_OPTIM_NULL
     try:
         # This overload returns (ok, camera matrix, rvec, tvec, inliers).
         ok, _, rvec, tvec, inliers = cv2.solvePnPRansac(obj, img, K, None, None, None, False,

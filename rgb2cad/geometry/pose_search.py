@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import cv2
 import numpy as np
 
+from rgb2cad.geometry import search_kernels
 from rgb2cad.geometry.silhouette import silhouette_cells
 
 
@@ -27,16 +27,11 @@ def moved_pose(cam_from_obj: np.ndarray, centre_obj: np.ndarray, move: int, angl
     """One of the six moves of a pose (move 0..5), signed by the sign of angle and shift:
     turned by angle (radians) about the camera's x, y or z axis through centre_obj (0-2);
     moved by shift x the centre's depth along the camera's x or y (3, 4); or moved by shift
-    of its distance along the ray through the object's origin (5)."""
-    if move < 3:
-        return turned_about(cam_from_obj, centre_obj, cv2.Rodrigues(np.eye(3)[move] * angle)[0])
-    out = cam_from_obj.copy()
-    if move < 5:
-        centre_depth = (cam_from_obj[:3, :3] @ centre_obj + cam_from_obj[:3, 3])[2]
-        out[:3, 3] += np.eye(3)[move - 3] * shift * centre_depth
-    else:
-        out[:3, 3] *= 1.0 + shift
-    return out
+    of its distance along the ray through the object's origin (5). (The compiled
+    search_kernels.moved_pose, which the compiled searches move by.)"""
+    return search_kernels.moved_pose(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                                     np.ascontiguousarray(centre_obj, dtype=np.float64),
+                                     int(move), float(angle), float(shift))
 
 
 def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
@@ -50,32 +45,23 @@ def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
     ends where scoring them would have: those already tried from the present pose at the
     present steps (the next round repeats the moves after its last gain), and the move back
     of the turn or sideways shift (moves 0-4) that led to the pose, which returns to the
-    pose just left, whose score was lower.
+    pose just left, whose score was lower. The rule is search_kernels' (next_slot, took),
+    whose compiled searches of the compiled scores follow it move for move.
 
     Returns (cam_from_obj (4, 4), its score, the number of scores counted)."""
+    cam_from_obj = np.ascontiguousarray(cam_from_obj, dtype=np.float64)
+    centre_obj = np.ascontiguousarray(centre_obj, dtype=np.float64)
     best = float(score(cam_from_obj) if start_score is None else start_score)
-    used = 1
-    known = set()  # the (move, sign) whose outcome from the pose at the present steps is known
-    while used < evaluations and angle >= min_angle:
-        gained = False
-        for move in range(6):
-            for sign in (1.0, -1.0):
-                if used >= evaluations:
-                    break
-                used += 1
-                if (move, sign) in known:
-                    continue
-                known.add((move, sign))
-                candidate = moved_pose(cam_from_obj, centre_obj, move, sign * angle,
-                                       sign * shift)
-                value = float(score(candidate))
-                if value > best:
-                    best, cam_from_obj, gained = value, candidate, True
-                    # A turn or sideways shift (moves 0-4) back returns to the pose left.
-                    known = {(move, -sign)} if move < 5 else set()
-        if not gained:
-            angle, shift, known = angle / 2, shift / 2, set()
-    return cam_from_obj, best, used
+    state, known = search_kernels.search_state(float(angle), float(shift))
+    slot = search_kernels.next_slot(state, known, int(evaluations), float(min_angle))
+    while slot >= 0:
+        candidate = search_kernels.slot_pose(cam_from_obj, centre_obj, slot, state)
+        value = float(score(candidate))
+        if value > best:
+            search_kernels.took(state, known, slot)
+            best, cam_from_obj = value, candidate
+        slot = search_kernels.next_slot(state, known, int(evaluations), float(min_angle))
+    return cam_from_obj, best, int(state[0])
 
 
 def place_on_mask(vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,

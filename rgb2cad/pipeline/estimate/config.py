@@ -26,6 +26,9 @@ class MatchConfig:
     min_inliers: int = 6
     pnp_candidates: int = 5  # objects of a catalogue, best matching first, that get a PnP
     refine: bool = True
+    # USAC's inner local optimisation: four fifths of the PnPs' time, and off it changes no
+    # dev-set or demo result beyond the spread (docs/benchmarks.md).
+    local_optimisation: bool = False
     # Besides the PnP on the voted views' matches, one PnP on each of this many most voted
     # views alone (for the pnp_candidates only).
     view_hypotheses: int = 8

@@ -3,7 +3,9 @@ and the maps that the fits and searches score poses on."""
 
 from __future__ import annotations
 
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -46,9 +48,22 @@ class PhotoFeatures:
     # they need it, per object: the similarities of every cell to every keypoint with the
     # views' rotations (the descriptor fit's), the silhouette's arrays.
     score_cache: dict = field(default_factory=dict)
+    _score_lock: threading.Lock = field(default_factory=threading.Lock, repr=False,
+                                        compare=False)
     crop: np.ndarray | None = None  # (S, S, 3) uint8 the colour network input (none for depth)
     box: tuple | None = None  # (x0, y0, x1, y1) the object's box in the crop, px; None: none
     edge_canny: tuple[float, float] = EdgeConfig.canny  # Canny's, for edge_field
+
+    def cached(self, key, compute: Callable[[], object]):
+        """score_cache[key], computed by compute() the first time. Searches in several threads
+        ask at once; one computes while the others wait, instead of each computing it (the
+        descriptor fit's similarities: 12 ms a photo and object)."""
+        if key in self.score_cache:  # (a dict's look-up is atomic: no lock once it is there)
+            return self.score_cache[key]
+        with self._score_lock:
+            if key not in self.score_cache:
+                self.score_cache[key] = compute()
+            return self.score_cache[key]
 
     @cached_property
     def edge_field(self) -> EdgeField | None:

@@ -5,6 +5,9 @@ against the photo's colours. Each score is a pose (4, 4) cam_from_obj in the cro
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numpy as np
 
 from rgb2cad.cache.repository import ObjectRepository
@@ -16,15 +19,54 @@ from rgb2cad.geometry.edges import (
     edge_evidence,
     edge_kernel_arguments,
 )
+from rgb2cad.geometry.pose_search import local_search
 from rgb2cad.geometry.region import band_spans, region_agreement
 from rgb2cad.geometry.score_kernels import (
     descriptor_score,
     edge_pose_score,
     silhouette_scores,
 )
+from rgb2cad.geometry.search_kernels import (
+    edge_pose_search,
+    fit_pose_score,
+    fit_pose_search,
+)
 from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
+
+
+@dataclass(frozen=True)
+class CompiledScore:
+    """A score of poses that is one compiled call, kernel(pose, *arguments), whose pattern
+    search is one compiled call too: search(start, centre, evaluations, angle, shift,
+    min_angle, start's score, arguments) (geometry.search_kernels)."""
+
+    kernel: Callable
+    search: Callable
+    arguments: tuple
+
+    def __call__(self, cam_from_obj: np.ndarray) -> float:
+        return float(self.kernel(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                                 *self.arguments))
+
+
+def pattern_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
+                   centre_obj: np.ndarray, evaluations: int, angle: float = np.radians(10.0),
+                   shift: float = 0.02, min_angle: float = np.radians(1.0),
+                   start_score: float | None = None):
+    """geometry.pose_search.local_search of a score (its other arguments as its), in one
+    compiled call where the score is a CompiledScore: the same moves, scores and result.
+    Returns (cam_from_obj (4, 4), its score, the number of scores counted)."""
+    if not isinstance(score, CompiledScore):
+        return local_search(score, cam_from_obj, centre_obj, evaluations, angle, shift,
+                            min_angle, start_score)
+    start = np.ascontiguousarray(cam_from_obj, dtype=np.float64)
+    best = score(start) if start_score is None else float(start_score)
+    pose, value, used = score.search(start, np.ascontiguousarray(centre_obj, np.float64),
+                                     int(evaluations), float(angle), float(shift),
+                                     float(min_angle), best, score.arguments)
+    return pose, float(value), int(used)
 
 
 def fit_raster(features: PhotoFeatures, repo: ObjectRepository,
@@ -44,18 +86,19 @@ def silhouette_arguments(features: PhotoFeatures, repo: ObjectRepository,
     (features.score_cache)."""
     key = (repo.object_id, "silhouette", len(repo.outline_vertices), len(repo.outline_faces),
            band_px)
-    if key not in features.score_cache:
+
+    def gathered() -> tuple:
         side = features.fit_side
         bins = features.colour_bins
-        features.score_cache[key] = (
-            np.ascontiguousarray(repo.outline_vertices, np.float64),
-            np.ascontiguousarray(repo.outline_faces, np.int64).reshape(-1, 3),
-            -int(repo.outline_winding),
-            scale_crop_matrix(0.0, 0.0, features.input_size, side) @ features.K_crop, side,
-            np.ascontiguousarray(features.prob_map),
-            np.zeros((side, side), np.int64) if bins is None
-            else np.ascontiguousarray(bins, np.int64), band_px, band_spans(band_px), 16 ** 3)
-    return features.score_cache[key]
+        return (np.ascontiguousarray(repo.outline_vertices, np.float64),
+                np.ascontiguousarray(repo.outline_faces, np.int64).reshape(-1, 3),
+                -int(repo.outline_winding),
+                scale_crop_matrix(0.0, 0.0, features.input_size, side) @ features.K_crop, side,
+                np.ascontiguousarray(features.prob_map),
+                np.zeros((side, side), np.int64) if bins is None
+                else np.ascontiguousarray(bins, np.int64), band_px, band_spans(band_px), 16 ** 3)
+
+    return features.cached(key, gathered)
 
 
 def _compiled_silhouette(features: PhotoFeatures, repo: ObjectRepository,
@@ -85,10 +128,8 @@ def descriptor_arguments(features: PhotoFeatures, repo: ObjectRepository) -> tup
     keypoints, the keypoints grouped by view (offsets (V + 1,) into xyz (N, 3)), the
     similarity (h * w, N) of every cell of the photo's descriptor map to each, and the
     cells' camera; no views (descriptor fit 1) where there is no map."""
-    key = (repo.object_id, "descriptors")
-    if key not in features.score_cache:
-        features.score_cache[key] = _descriptor_arrays(features, repo)
-    return features.score_cache[key]
+    return features.cached((repo.object_id, "descriptors"),
+                           lambda: _descriptor_arrays(features, repo))
 
 
 def _descriptor_arrays(features: PhotoFeatures, repo: ObjectRepository) -> tuple:
@@ -124,6 +165,17 @@ def pose_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.n
     """Verification's score of a pose: silhouette_fit x descriptor_fit, in [0, 1]."""
     return (silhouette_fit(features, repo, cam_from_obj, raster)
             * descriptor_fit(features, repo, cam_from_obj))
+
+
+def fit_scorer(features: PhotoFeatures,
+               repo: ObjectRepository) -> Callable[[np.ndarray], float]:
+    """pose_fit of a pose, as a CompiledScore where the silhouette is drawn by the compiled
+    loop (a keypoint map and an outline mesh), else through pose_fit."""
+    if features.prob_map is None or len(repo.outline_faces) == 0:
+        return lambda cam_from_obj: pose_fit(features, repo, cam_from_obj)
+    return CompiledScore(fit_pose_score, fit_pose_search,
+                         (silhouette_arguments(features, repo, 0),
+                          descriptor_arguments(features, repo)))
 
 
 def region_applies(features: PhotoFeatures, repo: ObjectRepository,
@@ -232,7 +284,4 @@ def _compiled_edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges
         float(_evidence_norm(features)), *descriptor_arguments(features, repo),
         float(config.edges.fit_power), float(config.region.power))
 
-    def score(pose):
-        return float(edge_pose_score(np.ascontiguousarray(pose, dtype=np.float64), *fixed))
-
-    return score
+    return CompiledScore(edge_pose_score, edge_pose_search, fixed)

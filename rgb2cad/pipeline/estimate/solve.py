@@ -9,13 +9,12 @@ import numpy as np
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import project
 from rgb2cad.geometry.pnp import solve_pnp_ransac
-from rgb2cad.geometry.pose_search import local_search
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
 from rgb2cad.pipeline.estimate.matching import Matches, view_hypotheses
 from rgb2cad.pipeline.estimate.outline import OutlineCache, outline_centre
 from rgb2cad.pipeline.estimate.result import ObjectPose
-from rgb2cad.pipeline.estimate.scoring import pose_fit
+from rgb2cad.pipeline.estimate.scoring import fit_scorer, pattern_search, pose_fit
 from rgb2cad.pipeline.estimate.search import (
     Candidate,
     edge_search,
@@ -54,7 +53,8 @@ def _pnp_candidates(features: PhotoFeatures, repo: ObjectRepository,
         iterations = matching.iterations if k == 0 else matching.hypothesis_iterations
         result = solve_pnp_ransac(repo.xyz[r], features.pixels[q], K,
                                   matching.threshold_cells * features.cell_px, iterations,
-                                  matching.min_inliers, matching.refine)
+                                  matching.min_inliers, matching.refine,
+                                  local_optimisation=matching.local_optimisation)
         if not result.ok:
             return result.reason
         fit = pose_fit(features, repo, result.cam_from_obj) if config.verify.enabled else 1.0
@@ -103,10 +103,12 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
             strict=True)]
         candidates.sort(key=key, reverse=True)
 
+        fit = fit_scorer(features, repo)
+
         def searched(start: Candidate) -> Candidate:
-            pose, fit, _ = local_search(lambda p: pose_fit(features, repo, p),
-                                        start.cam_from_obj, centre, config.search.evaluations)
-            return Candidate(pose, fit)
+            pose, value, _ = pattern_search(fit, start.cam_from_obj, centre,
+                                            config.search.evaluations)
+            return Candidate(pose, value)
 
         candidates += in_threads(searched, candidates[:config.search.candidates], threads)
     if searching and config.edges.candidates > 0 and features.edge_field is not None:
