@@ -124,10 +124,10 @@ def edge_kernel_arguments(edges: MeshEdges, K: np.ndarray, size: int,
                           raster_scale: int = EDGE_RASTER_SCALE) -> tuple:
     """The compiled edge loops' view of a model's edges in an image of side `size` px with
     intrinsics K (3, 3), in their types: (ends (E, 2, 3), their bounding sphere (4,)
-    (raster_kernels.bounding_sphere), adjacent faces (E, 2), crease (E,),
-    face normals and centres (F, 3), the occluder's vertices (V, 3), faces (T, 3) and front
-    sign, K, K_zbuf = raster_from_image @ K, the z-buffer's side zside = size / raster_scale,
-    raster_from_image (3, 3), step_px), as edge_kernels.edge_samples, edge_icp and
+    (raster_kernels.bounding_sphere), adjacent faces (E, 2), crease (E,), face normals and
+    centres (3, F) (one row a coordinate), the occluder's vertices (V, 3), faces (T, 3) and
+    front sign, K, K_zbuf = raster_from_image @ K, the z-buffer's side zside = size /
+    raster_scale, raster_from_image (3, 3), step_px), as edge_kernels.edge_samples, edge_icp and
     score_kernels.edge_pose_score take them."""
     def f64(a):
         return np.ascontiguousarray(a, dtype=np.float64)
@@ -140,7 +140,7 @@ def edge_kernel_arguments(edges: MeshEdges, K: np.ndarray, size: int,
     raster_from_image = scale_crop_matrix(0.0, 0.0, size, zside)
     return (f64(edges.ends), edges.ends_sphere, i64(edges.faces),
             np.ascontiguousarray(edges.crease, dtype=bool),
-            f64(edges.normals), f64(edges.centres), f64(edges.vertices),
+            f64(edges.normals.T), f64(edges.centres.T), f64(edges.vertices),
             i64(edges.triangles).reshape(-1, 3), -int(edges.winding), K,
             raster_from_image @ K, zside, raster_from_image, float(step_px))
 
