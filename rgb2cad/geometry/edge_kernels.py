@@ -210,9 +210,11 @@ def refine_pose(points: np.ndarray, pixels: np.ndarray, K: np.ndarray,
                 jac[row, 2] = gy * px - gx * py
             for a in range(6):
                 gradient[a] += jac[0, a] * rx + jac[1, a] * ry
-                for b in range(6):
+                for b in range(a, 6):  # the upper half: the lower is its mirror
                     normal[a, b] += jac[0, a] * jac[0, b] + jac[1, a] * jac[1, b]
         for a in range(6):
+            for b in range(a):  # (products commute exactly: the same sums as summed)
+                normal[a, b] = normal[b, a]
             normal[a, a] += 1e-9 * (1.0 + normal[a, a])
         step = -np.linalg.solve(normal, gradient)
         for _halving in range(6):
