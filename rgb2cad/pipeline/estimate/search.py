@@ -4,7 +4,7 @@ templates, refined for the fit, then for the edges and the region (scoring)."""
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +47,21 @@ def in_threads(function: Callable, items: Sequence, threads: int) -> list:
         return [function(x) for x in items]
     with ThreadPoolExecutor(min(threads, len(items))) as pool:
         return list(pool.map(function, items))
+
+
+def in_background(function: Callable[[], object], threads: int) -> Future:
+    """function() begun in a thread of its own where there are threads to spare (threads >
+    1), so that its result (Future.result()) is ready when asked after other work; computed
+    at once otherwise."""
+    if threads <= 1:
+        done = Future()
+        done.set_result(function())
+        return done
+    pool = ThreadPoolExecutor(1)
+    try:
+        return pool.submit(function)
+    finally:
+        pool.shutdown(wait=False)  # the thread ends with its one task
 
 
 def distinct_candidates(candidates: list[Candidate], count: int,

@@ -18,6 +18,7 @@ from rgb2cad.pipeline.estimate.scoring import fit_scorer, pattern_search, pose_f
 from rgb2cad.pipeline.estimate.search import (
     Candidate,
     edge_search,
+    in_background,
     in_threads,
     placed_view_poses,
     search_threads,
@@ -81,14 +82,23 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
     full_outline = repo
     repo = outlines.fit_repository(repo, config.verify.fit_faces)
     verify = config.verify.enabled
+    searching = (verify and config.search.candidates > 0
+                 and features.prob_map is not None and len(repo.outline_faces) > 0)
+    edge_stage = searching and config.edges.candidates > 0 and features.crop is not None
+    threads = search_threads(config)
+    if edge_stage:
+        edges = outlines.edges(full_outline, config.edges.faces, config.verify.fit_faces,
+                               config.edges.crease_deg)
+        # The templates need neither the PnPs nor the fit's search: matched meanwhile, they
+        # fill what the cores leave idle there (a stage's last search, the Python between).
+        templated = in_background(lambda: template_candidates(
+            features, full_outline, repo, config, outlines), threads)
     if solved is not None and repo.object_id in solved:
         candidates, reasons = (list(found) for found in solved[repo.object_id])
     else:
         candidates, reasons = _pnp_candidates(features, repo, hypotheses, K, config)
         if solved is not None:
             solved[repo.object_id] = (list(candidates), list(reasons))
-    searching = (verify and config.search.candidates > 0
-                 and features.prob_map is not None and len(repo.outline_faces) > 0)
     centre = outline_centre(repo)
 
     def key(c: Candidate):
@@ -96,7 +106,6 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
         return (c.fit, count) if verify else (count,)
 
     if searching:
-        threads = search_threads(config)
         placed = placed_view_poses(features, repo, centre, threads)
         candidates += [Candidate(p, fit) for p, fit in zip(
             placed, in_threads(lambda p: pose_fit(features, repo, p), placed, threads),
@@ -111,12 +120,10 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
             return Candidate(pose, value)
 
         candidates += in_threads(searched, candidates[:config.search.candidates], threads)
-    if searching and config.edges.candidates > 0 and features.edge_field is not None:
+    if edge_stage:
         candidates.sort(key=key, reverse=True)
-        edges = outlines.edges(full_outline, config.edges.faces, config.verify.fit_faces,
-                               config.edges.crease_deg)
-        templated = template_candidates(features, full_outline, repo, config, outlines)
-        candidates = edge_search(features, repo, edges, candidates, centre, config, templated)
+        candidates = edge_search(features, repo, edges, candidates, centre, config,
+                                 templated.result())
     if not candidates:
         return ObjectPose(repo.object_id, False, np.eye(4), 0,
                           int(len(hypotheses[0][0])) if hypotheses else 0,
