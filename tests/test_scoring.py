@@ -271,9 +271,9 @@ def test_the_compiled_edge_score_and_the_threads_change_nothing(repo):
 def test_the_compiled_searches_move_as_the_python_search_does(repo):
     """The pattern search of the edge score and of the fit as one compiled call each
     (geometry.search_kernels) scores the poses that geometry.pose_search.local_search scores
-    with the same score, and ends where it does, bit for bit; the fit's compiled score is
-    pose_fit's."""
-    from rgb2cad.geometry.pose_search import local_search, moved_pose
+    stepping from Python with the same score, and ends where it does, bit for bit; the
+    fit's compiled score is pose_fit's."""
+    from rgb2cad.geometry.pose_search import CompiledScore, local_search, moved_pose
     from rgb2cad.geometry.viewpoint import geodesic_distance
     from rgb2cad.pipeline.estimate import EstimateConfig, scoring
 
@@ -286,16 +286,18 @@ def test_the_compiled_searches_move_as_the_python_search_does(repo):
     fit_score = scoring.fit_scorer(features, fit)
     for score in (scoring.edge_scorer(features, fit, edges, config, config.edges.tau_px[0]),
                   fit_score):
-        assert isinstance(score, scoring.CompiledScore)
+        assert isinstance(score, CompiledScore)
         for start, evaluations in zip(starts, (20, 60, 7, 40, 60, 1), strict=True):
-            searched = scoring.pattern_search(score, start, centre, evaluations)
-            reference = local_search(score, start, centre, evaluations)
+            searched = local_search(score, start, centre, evaluations)
+            # A plain callable: the search steps from Python, score by score.
+            reference = local_search(lambda pose, score=score: score(pose), start, centre,
+                                     evaluations)
             assert np.array_equal(searched[0], reference[0])
             assert searched[1:] == reference[1:] and searched[2] <= evaluations
     assert fit_score(starts[0]) == scoring.pose_fit(features, fit, starts[0])
     # A search climbs: the sharp stage's steps from 8 degrees off end nearer the truth.
     sharp = scoring.edge_scorer(features, fit, edges, config, config.edges.tau_px[1])
     start = moved_pose(true_pose, centre, 1, np.radians(8.0), 0.0)
-    pose, value, _ = scoring.pattern_search(sharp, start, centre, 60, np.radians(5.0), 0.01)
+    pose, value, _ = local_search(sharp, start, centre, 60, np.radians(5.0), 0.01)
     assert value > sharp(start)
     assert geodesic_distance(pose[:3, :3], true_pose[:3, :3]) < np.radians(4.0)

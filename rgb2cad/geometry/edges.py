@@ -47,6 +47,13 @@ class MeshEdges:
         once: every score and ICP step of a search asks for it."""
         return bounding_sphere(self.ends)
 
+    @cached_property
+    def face_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """(normals (3, F), centres (3, F)) float64, one row a coordinate, as the compiled
+        loops take them (edge_kernel_arguments), transposed once."""
+        return (np.ascontiguousarray(self.normals.T, dtype=np.float64),
+                np.ascontiguousarray(self.centres.T, dtype=np.float64))
+
 
 def mesh_edges(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 45.0,
                occluder: tuple[np.ndarray, np.ndarray] | None = None) -> MeshEdges:
@@ -140,7 +147,7 @@ def edge_kernel_arguments(edges: MeshEdges, K: np.ndarray, size: int,
     raster_from_image = scale_crop_matrix(0.0, 0.0, size, zside)
     return (f64(edges.ends), edges.ends_sphere, i64(edges.faces),
             np.ascontiguousarray(edges.crease, dtype=bool),
-            f64(edges.normals.T), f64(edges.centres.T), f64(edges.vertices),
+            *edges.face_rows, f64(edges.vertices),
             i64(edges.triangles).reshape(-1, 3), -int(edges.winding), K,
             raster_from_image @ K, zside, raster_from_image, float(step_px))
 

@@ -4,6 +4,7 @@ placement of a rotation on an object mask: no gradients, so any score will do.""
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,6 +35,21 @@ def moved_pose(cam_from_obj: np.ndarray, centre_obj: np.ndarray, move: int, angl
                                      int(move), float(angle), float(shift))
 
 
+@dataclass(frozen=True)
+class CompiledScore:
+    """A score of poses that is one compiled call, kernel(pose, *arguments), whose pattern
+    search is one compiled call too: search(start, centre, evaluations, angle, shift,
+    min_angle, start's score, arguments) (geometry.search_kernels)."""
+
+    kernel: Callable
+    search: Callable
+    arguments: tuple
+
+    def __call__(self, cam_from_obj: np.ndarray) -> float:
+        return float(self.kernel(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                                 *self.arguments))
+
+
 def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
                  centre_obj: np.ndarray, evaluations: int, angle: float = np.radians(10.0),
                  shift: float = 0.02, min_angle: float = np.radians(1.0),
@@ -45,23 +61,22 @@ def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
     ends where scoring them would have: those already tried from the present pose at the
     present steps (the next round repeats the moves after its last gain), and the move back
     of the turn or sideways shift (moves 0-4) that led to the pose, which returns to the
-    pose just left, whose score was lower. The rule is search_kernels' (next_slot, took),
-    whose compiled searches of the compiled scores follow it move for move.
+    pose just left, whose score was lower. The rule is search_kernels' (begun, stepped); a
+    CompiledScore is searched in one compiled call by it, the same moves and scores.
 
     Returns (cam_from_obj (4, 4), its score, the number of scores counted)."""
     cam_from_obj = np.ascontiguousarray(cam_from_obj, dtype=np.float64)
     centre_obj = np.ascontiguousarray(centre_obj, dtype=np.float64)
     best = float(score(cam_from_obj) if start_score is None else start_score)
-    state, known = search_kernels.search_state(float(angle), float(shift))
-    slot = search_kernels.next_slot(state, known, int(evaluations), float(min_angle))
-    while slot >= 0:
-        candidate = search_kernels.slot_pose(cam_from_obj, centre_obj, slot, state)
-        value = float(score(candidate))
-        if value > best:
-            search_kernels.took(state, known, slot)
-            best, cam_from_obj = value, candidate
-        slot = search_kernels.next_slot(state, known, int(evaluations), float(min_angle))
-    return cam_from_obj, best, int(state[0])
+    settings = (int(evaluations), float(angle), float(shift), float(min_angle))
+    if isinstance(score, CompiledScore):
+        pose, value, used = score.search(cam_from_obj, centre_obj, *settings, best,
+                                         score.arguments)
+        return pose, float(value), int(used)
+    search = search_kernels.begun(cam_from_obj, centre_obj, *settings, best)
+    while search.slot >= 0:
+        search = search_kernels.stepped(search, float(score(search.pose)))
+    return search.best_pose, float(search.best), int(search.state[0])
 
 
 def place_on_mask(vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,

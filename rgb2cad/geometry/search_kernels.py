@@ -50,7 +50,7 @@ def moved_pose(cam_from_obj: np.ndarray, centre_obj: np.ndarray, move: int, angl
 
 
 @njit(cache=True, nogil=True)
-def search_state(angle: float, shift: float) -> tuple[np.ndarray, np.ndarray]:
+def _search_state(angle: float, shift: float) -> tuple[np.ndarray, np.ndarray]:
     """A pattern search's state before its first move: (state (5,): scores counted (the
     start's 1), the round's next slot, whether the round gained, angle, shift; known
     (12,) bool: the slots whose outcome from the present pose at the present steps is
@@ -59,7 +59,7 @@ def search_state(angle: float, shift: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True)
-def next_slot(state: np.ndarray, known: np.ndarray, evaluations: int,
+def _next_slot(state: np.ndarray, known: np.ndarray, evaluations: int,
               min_angle: float) -> int:
     """The slot (move 2 k + sign) that the search scores next, counted in state; -1 once it
     ends (evaluations counted, or the angle below min_angle at a round's start). Known
@@ -70,9 +70,7 @@ def next_slot(state: np.ndarray, known: np.ndarray, evaluations: int,
                 state[3], state[4] = state[3] / 2, state[4] / 2
                 known[:] = False
             state[1], state[2] = 0.0, 0.0
-        if (state[1] == 0.0) & ((state[0] >= evaluations) | (state[3] < min_angle)):
-            return -1
-        if state[0] >= evaluations:
+        if (state[0] >= evaluations) | ((state[1] == 0.0) & (state[3] < min_angle)):
             return -1
         slot = int(state[1])
         state[0] += 1.0
@@ -83,15 +81,15 @@ def next_slot(state: np.ndarray, known: np.ndarray, evaluations: int,
 
 
 @njit(cache=True, nogil=True)
-def slot_pose(cam_from_obj: np.ndarray, centre_obj: np.ndarray, slot: int,
+def _slot_pose(cam_from_obj: np.ndarray, centre_obj: np.ndarray, slot: int,
               state: np.ndarray) -> np.ndarray:
-    """The pose that slot (next_slot's) moves cam_from_obj (4, 4) to at the state's steps."""
+    """The pose that slot (_next_slot's) moves cam_from_obj (4, 4) to at the state's steps."""
     sign = 1.0 if slot % 2 == 0 else -1.0
     return moved_pose(cam_from_obj, centre_obj, slot // 2, sign * state[3], sign * state[4])
 
 
 @njit(cache=True, nogil=True)
-def took(state: np.ndarray, known: np.ndarray, slot: int) -> None:
+def _took(state: np.ndarray, known: np.ndarray, slot: int) -> None:
     """Notes in the state that slot's pose raised the score (the search moved there): of the
     new pose's moves, only the move back is known (for a turn or sideways shift, moves 0-4:
     it returns to the pose left, whose score was lower)."""
@@ -101,7 +99,7 @@ def took(state: np.ndarray, known: np.ndarray, slot: int) -> None:
         known[slot ^ 1] = True
 
 
-# A search under way: its state and known slots (search_state's), the slot to score next
+# A search under way: its state and known slots (_search_state's), the slot to score next
 # (-1: none) and its pose, the best pose so far and its score, and its fixed settings.
 Search = namedtuple("Search", "state known slot pose best_pose best centre_obj evaluations "
                               "min_angle")
@@ -112,9 +110,9 @@ def begun(cam_from_obj: np.ndarray, centre_obj: np.ndarray, evaluations: int, an
           shift: float, min_angle: float, best: float) -> Search:
     """The Search from cam_from_obj (4, 4) of score `best` before its first score (the pose
     to score the start's where it scores none)."""
-    state, known = search_state(angle, shift)
-    slot = next_slot(state, known, evaluations, min_angle)
-    pose = slot_pose(cam_from_obj, centre_obj, slot, state) if slot >= 0 else cam_from_obj
+    state, known = _search_state(angle, shift)
+    slot = _next_slot(state, known, evaluations, min_angle)
+    pose = _slot_pose(cam_from_obj, centre_obj, slot, state) if slot >= 0 else cam_from_obj
     return Search(state, known, slot, pose, cam_from_obj, best, centre_obj, evaluations,
                   min_angle)
 
@@ -125,10 +123,10 @@ def stepped(search: Search, value: float) -> Search:
     at its next slot."""
     best_pose, best = search.best_pose, search.best
     if value > best:
-        took(search.state, search.known, search.slot)
+        _took(search.state, search.known, search.slot)
         best_pose, best = search.pose, value
-    slot = next_slot(search.state, search.known, search.evaluations, search.min_angle)
-    pose = (slot_pose(best_pose, search.centre_obj, slot, search.state) if slot >= 0
+    slot = _next_slot(search.state, search.known, search.evaluations, search.min_angle)
+    pose = (_slot_pose(best_pose, search.centre_obj, slot, search.state) if slot >= 0
             else best_pose)
     return Search(search.state, search.known, slot, pose, best_pose, best, search.centre_obj,
                   search.evaluations, search.min_angle)

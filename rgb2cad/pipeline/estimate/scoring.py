@@ -6,7 +6,6 @@ against the photo's colours. Each score is a pose (4, 4) cam_from_obj in the cro
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,7 +18,7 @@ from rgb2cad.geometry.edges import (
     edge_evidence,
     edge_kernel_arguments,
 )
-from rgb2cad.geometry.pose_search import local_search
+from rgb2cad.geometry.pose_search import CompiledScore
 from rgb2cad.geometry.region import band_spans, region_agreement
 from rgb2cad.geometry.score_kernels import (
     descriptor_score,
@@ -34,39 +33,6 @@ from rgb2cad.geometry.search_kernels import (
 from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
-
-
-@dataclass(frozen=True)
-class CompiledScore:
-    """A score of poses that is one compiled call, kernel(pose, *arguments), whose pattern
-    search is one compiled call too: search(start, centre, evaluations, angle, shift,
-    min_angle, start's score, arguments) (geometry.search_kernels)."""
-
-    kernel: Callable
-    search: Callable
-    arguments: tuple
-
-    def __call__(self, cam_from_obj: np.ndarray) -> float:
-        return float(self.kernel(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
-                                 *self.arguments))
-
-
-def pattern_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
-                   centre_obj: np.ndarray, evaluations: int, angle: float = np.radians(10.0),
-                   shift: float = 0.02, min_angle: float = np.radians(1.0),
-                   start_score: float | None = None):
-    """geometry.pose_search.local_search of a score (its other arguments as its), in one
-    compiled call where the score is a CompiledScore: the same moves, scores and result.
-    Returns (cam_from_obj (4, 4), its score, the number of scores counted)."""
-    if not isinstance(score, CompiledScore):
-        return local_search(score, cam_from_obj, centre_obj, evaluations, angle, shift,
-                            min_angle, start_score)
-    start = np.ascontiguousarray(cam_from_obj, dtype=np.float64)
-    best = score(start) if start_score is None else float(start_score)
-    pose, value, used = score.search(start, np.ascontiguousarray(centre_obj, np.float64),
-                                     int(evaluations), float(angle), float(shift),
-                                     float(min_angle), best, score.arguments)
-    return pose, float(value), int(used)
 
 
 def fit_raster(features: PhotoFeatures, repo: ObjectRepository,

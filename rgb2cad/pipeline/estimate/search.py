@@ -13,17 +13,12 @@ import torch
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.edge_templates import match_templates, template_pose
 from rgb2cad.geometry.edges import MeshEdges, align_edges
-from rgb2cad.geometry.pose_search import place_on_mask
+from rgb2cad.geometry.pose_search import local_search, place_on_mask
 from rgb2cad.geometry.viewpoint import geodesic_distances
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
 from rgb2cad.pipeline.estimate.outline import OutlineCache
-from rgb2cad.pipeline.estimate.scoring import (
-    edge_scorer,
-    hidden_edge_depth,
-    pattern_search,
-    region_fit,
-)
+from rgb2cad.pipeline.estimate.scoring import edge_scorer, hidden_edge_depth, region_fit
 
 
 @dataclass
@@ -154,16 +149,16 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
         return pose, broad(pose)
 
     def refined(pose_score):
-        pose, score, _ = pattern_search(sharp, pose_score[0], centre,
-                                        settings.refine_evaluations,
-                                        angle=np.radians(5.0), shift=0.01)
+        pose, score, _ = local_search(sharp, pose_score[0], centre,
+                                      settings.refine_evaluations,
+                                      angle=np.radians(5.0), shift=0.01)
         return Candidate(pose, score)
 
     starts = in_threads(aligned, [c.cam_from_obj for c in pool], threads)
     if settings.starts > 0:
         starts = sorted(starts, key=lambda pose_score: pose_score[1],
                         reverse=True)[:settings.starts]
-    found = in_threads(lambda pose_score: pattern_search(
+    found = in_threads(lambda pose_score: local_search(
         broad, pose_score[0], centre, settings.evaluations, start_score=pose_score[1])[:2],
         starts, threads)
     found.sort(key=lambda pose_score: pose_score[1], reverse=True)

@@ -9,12 +9,13 @@ import numpy as np
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.camera import project
 from rgb2cad.geometry.pnp import solve_pnp_ransac
+from rgb2cad.geometry.pose_search import local_search
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
 from rgb2cad.pipeline.estimate.matching import Matches, view_hypotheses
 from rgb2cad.pipeline.estimate.outline import OutlineCache, outline_centre
 from rgb2cad.pipeline.estimate.result import ObjectPose
-from rgb2cad.pipeline.estimate.scoring import fit_scorer, pattern_search, pose_fit
+from rgb2cad.pipeline.estimate.scoring import fit_scorer, pose_fit
 from rgb2cad.pipeline.estimate.search import (
     Candidate,
     edge_search,
@@ -115,8 +116,8 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
         fit = fit_scorer(features, repo)
 
         def searched(start: Candidate) -> Candidate:
-            pose, value, _ = pattern_search(fit, start.cam_from_obj, centre,
-                                            config.search.evaluations)
+            pose, value, _ = local_search(fit, start.cam_from_obj, centre,
+                                          config.search.evaluations)
             return Candidate(pose, value)
 
         candidates += in_threads(searched, candidates[:config.search.candidates], threads)
