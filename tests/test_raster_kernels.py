@@ -89,7 +89,8 @@ def test_a_square_seen_face_on_gives_its_outline_sampled_every_step():
     # of equal parts, each with its side's direction.
     v = np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
     ends = np.stack([v, np.roll(v, -1, axis=0)], axis=1)  # (4, 2, 3)
-    normals, centres = np.array([[0, 0, -1.0]]), np.zeros((1, 3))  # one face, towards us
+    # One face, towards us; (3, F): one row a coordinate.
+    normals, centres = np.array([[0.0], [0.0], [-1.0]]), np.zeros((3, 1))
     K = np.array([[50.0, 0, 49.5], [0, 50.0, 49.5], [0, 0, 1]])
     pose = np.eye(4)
     pose[2, 3] = 5.0

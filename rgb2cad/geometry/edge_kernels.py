@@ -91,6 +91,9 @@ def _shown_edges(adjacent: np.ndarray, crease: np.ndarray, normals: np.ndarray,
         qz += cam_from_obj[r, 2] * cam_from_obj[r, 3]
     # One row a coordinate: the faces' loop then runs in vector registers (12 against 25 us
     # for 5000 faces), each face's sum as before.
+    if (normals.shape[0] != 3) | (centres.shape[0] != 3) | (centres.shape[1] != normals.shape[1]):
+        # The loops check no index: faces (F, 3) would be read past their end.
+        raise ValueError("edge kernels: face normals and centres must be (3, F)")
     nx, ny, nz, cx, cy, cz = normals[0], normals[1], normals[2], centres[0], centres[1], centres[2]
     n_faces = nx.shape[0]
     towards = np.empty(n_faces, np.bool_)
