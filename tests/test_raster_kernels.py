@@ -180,3 +180,27 @@ def test_the_compiled_pose_refinement_recovers_a_pose_exactly_and_agrees_with_op
     refined = refine_pose(points, noisy, K, start)
     assert np.allclose(refined[:3, :3], cv2.Rodrigues(rvec)[0], atol=1e-7)
     assert np.allclose(refined[:3, 3], tvec.ravel(), atol=1e-7)
+
+
+def test_the_fill_returns_the_box_of_what_it_marked_and_block_means_need_no_more():
+    """fill_mesh's box (y0, y1, x0, x1) bounds exactly the pixels it set (y0 > y1 for none),
+    and block_means within that box equals block_means over the whole raster, bit for bit."""
+    from rgb2cad.geometry.raster_kernels import block_means, block_means_in_box
+
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        mask = np.zeros((64, 64), np.uint8)
+        count = int(rng.integers(1, 6))
+        triangles = rng.uniform(-10, 74, (count, 1, 2)) + rng.uniform(-8, 8, (count, 3, 2))
+        uv = np.ascontiguousarray(triangles.reshape(-1, 2), dtype=np.float64)
+        y0, y1, x0, x1 = fill_mesh(uv, np.ones(len(uv)), np.arange(len(uv)).reshape(-1, 3),
+                                   mask, 0.5)
+        rows, cols = np.nonzero(mask)
+        if len(rows) == 0:
+            assert y0 > y1 and x0 > x1
+        else:
+            assert (y0, y1, x0, x1) == (rows.min(), rows.max(), cols.min(), cols.max())
+        assert np.array_equal(block_means_in_box(mask, 8, y0, y1, x0, x1),
+                              block_means(mask, 8))
+    assert fill_mesh(np.zeros((3, 2)), np.zeros(3), np.array([[0, 1, 2]]),
+                     np.zeros((4, 4), np.uint8), 0.5) == (4, -1, 4, -1)  # behind the camera

@@ -70,7 +70,7 @@ def test_leave_one_out_puts_pure_noise_at_chance_and_keeps_a_real_split():
 def _opencv_region(bins: np.ndarray, mask: np.ndarray, band_px: int, own: bool) -> float:
     """region_agreement's score with its bands from OpenCV's erosion (outside the window
     counting empty) and dilation, in the window band_px + 1 beyond the silhouette's box."""
-    from rgb2cad.geometry.raster_kernels import split_agreement
+    from rgb2cad.geometry.region_kernels import split_agreement
 
     ys, xs = np.nonzero(mask)
     if len(ys) < 10:
@@ -89,7 +89,7 @@ def _opencv_region(bins: np.ndarray, mask: np.ndarray, band_px: int, own: bool) 
 
 
 def test_the_compiled_rim_matches_opencvs_morphology_at_every_band_and_border():
-    """region_agreement's compiled bands (raster_kernels.rim_agreement) equal those of
+    """region_agreement's compiled bands (region_kernels.rim_agreement) equal those of
     OpenCV's erosion and dilation, on discs and ellipses cut by the image's border and
     speckled with holes, for bands 0 to 5."""
     import pytest
@@ -110,3 +110,32 @@ def test_the_compiled_rim_matches_opencvs_morphology_at_every_band_and_border():
                 bins, mask, band, own)
     with pytest.raises(ValueError, match="one run"):
         element_spans(np.array([[1, 0, 1], [1, 1, 1], [0, 1, 0]], np.uint8))
+
+
+def test_the_rim_within_a_given_box_is_the_rim():
+    """rim_agreement_in_box with the silhouette's box, or any box that holds it, equals
+    rim_agreement (which finds the box by a scan), bit for bit; an empty box scores 0."""
+    from rgb2cad.geometry.region import band_spans
+    from rgb2cad.geometry.region_kernels import mask_box, rim_agreement, rim_agreement_in_box
+
+    rng = np.random.default_rng(8)
+    rows, cols = np.mgrid[:64, :64]
+    for trial in range(30):
+        cy, cx = rng.uniform(-5, 69, 2)
+        a, b = rng.uniform(1, 25, 2)
+        mask = (((rows - cy) / a) ** 2 + ((cols - cx) / b) ** 2 < 1).astype(np.uint8)
+        bins = colour_bins(_photo(mask.astype(bool), trial))
+        band = int(rng.integers(0, 5))
+        spans = band_spans(band)
+        expected = rim_agreement(bins, mask, band, spans, 16 ** 3, 0.0)
+        count, y0, y1, x0, x1 = mask_box(mask)
+        if count == 0:
+            continue
+        grow = int(rng.integers(0, 4))
+        for box in ((y0, y1, x0, x1), (max(y0 - grow, 0), min(y1 + grow, 63),
+                                       max(x0 - grow, 0), min(x1 + grow, 63))):
+            assert rim_agreement_in_box(bins, mask, *box, band, spans, 16 ** 3,
+                                        0.0) == expected
+    empty = np.zeros((64, 64), np.uint8)
+    assert rim_agreement_in_box(bins, empty, 64, -1, 64, -1, 3, band_spans(3), 16 ** 3,
+                                0.0) == 0.0

@@ -1,8 +1,9 @@
-"""Compiled loops over triangles and rasters (numba): the silhouettes, z-buffers and region
-statistics that the pose search draws some thousand times a photo (the edges' loops are
-geometry.edge_kernels). A triangle of a coarse outline covers a few pixels of a
-128 px raster, so per-triangle work in numpy or one OpenCV call per triangle costs more in
-overhead than in arithmetic; a compiled loop over each triangle's box costs microseconds.
+"""Compiled loops over triangles and rasters (numba): the silhouettes and z-buffers that the
+pose search draws some thousand times a photo (the edges' loops are geometry.edge_kernels,
+the region statistics' geometry.region_kernels). A triangle of a coarse outline covers a
+few pixels of a 128 px raster, so per-triangle work in numpy or one OpenCV call per
+triangle costs more in overhead than in arithmetic; a compiled loop over each triangle's box
+costs microseconds.
 
 Pixel centres lie at integer coordinates (OpenCV's convention). The kernels are compiled at
 their first call (and cached beside this file where it is writable), not at import.
@@ -36,8 +37,11 @@ def fill_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, mask: np.ndarray
     (V,) at or below 1e-9: grow 0.5 marks about the pixels that the face touches, as
     OpenCV's filled polygons do. Degenerate faces mark their corners. front_sign -1 or 1
     draws only the faces whose signed image area has that sign (the front faces of a closed
-    mesh, whose silhouette they alone cover; geometry.silhouette.mesh_winding), 0 all."""
+    mesh, whose silhouette they alone cover; geometry.silhouette.mesh_winding), 0 all.
+    Returns the rows y0..y1 and columns x0..x1 (y0, y1, x0, x1) that bound the pixels it
+    marked (y0 > y1 where none): the region agreement's window without a scan of the mask."""
     h, w = mask.shape
+    y_lo, y_hi, x_lo, x_hi = h, -1, w, -1
     for f in range(faces.shape[0]):
         seen, ax, ay, bx, by, cx, cy = _corners(uv, z, faces, f)
         if not seen:
@@ -54,6 +58,7 @@ def fill_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, mask: np.ndarray
                 u, v = round(px), round(py)
                 if (u >= 0) & (u < w) & (v >= 0) & (v < h):
                     mask[v, u] = 1
+                    y_lo, y_hi, x_lo, x_hi = min(y_lo, v), max(y_hi, v), min(x_lo, u), max(x_hi, u)
             continue
         if area2 < 0:  # inside is then where every edge's distance is positive
             bx, by, cx, cy = cx, cy, bx, by
@@ -72,6 +77,9 @@ def fill_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, mask: np.ndarray
             first, last = math.ceil(lo), math.floor(hi)
             if first <= last:
                 mask[y, first:last + 1] = 1
+                y_lo, y_hi = min(y_lo, y), max(y_hi, y)
+                x_lo, x_hi = min(x_lo, first), max(x_hi, last)
+    return y_lo, y_hi, x_lo, x_hi
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -206,132 +214,25 @@ def bounding_sphere(points: np.ndarray) -> np.ndarray:
 @njit(cache=True, nogil=True)
 def block_means(mask: np.ndarray, cells: int) -> np.ndarray:
     """(cells, cells) the mean of each k x k block of mask (S, S) bool, S = k x cells."""
+    return block_means_in_box(mask, cells, 0, mask.shape[0] - 1, 0, mask.shape[1] - 1)
+
+
+@njit(cache=True, nogil=True)
+def block_means_in_box(mask: np.ndarray, cells: int, y0: int, y1: int, x0: int,
+                       x1: int) -> np.ndarray:
+    """block_means of a mask (S, S) whose set pixels lie in rows y0..y1 and columns x0..x1
+    (none where y0 > y1): only the blocks that meet that box are counted, the same sums."""
     k = mask.shape[0] // cells
     out = np.zeros((cells, cells))
-    for row in range(cells):
-        for y in range(row * k, row * k + k):
-            for col in range(cells):
-                count = 0
-                for x in range(col * k, col * k + k):
-                    count += mask[y, x]
-                out[row, col] += count
+    if (y0 <= y1) & (x0 <= x1):
+        for row in range(y0 // k, y1 // k + 1):
+            for y in range(row * k, row * k + k):
+                for col in range(x0 // k, x1 // k + 1):
+                    count = 0
+                    for x in range(col * k, col * k + k):
+                        count += mask[y, x]
+                    out[row, col] += count
     return out / (k * k)
-
-
-@njit(cache=True, nogil=True)
-def mask_box(mask: np.ndarray) -> tuple[int, int, int, int, int]:
-    """(count, y0, y1, x0, x1): how many pixels of mask (H, W) are set and the rows and
-    columns of the first and last; count 0 (and the box empty) for an empty mask."""
-    h, w = mask.shape
-    count, y0, y1, x0, x1 = 0, h, -1, w, -1
-    for y in range(h):
-        for x in range(w):
-            if mask[y, x]:
-                count += 1
-                y0, y1 = min(y0, y), max(y1, y)
-                x0, x1 = min(x0, x), max(x1, x)
-    return count, y0, y1, x0, x1
-
-
-@njit(cache=True, nogil=True)
-def split_agreement(bins: np.ndarray, inner: np.ndarray, outer: np.ndarray, n_bins: int,
-                    own: float) -> float:
-    """geometry.region.region_agreement's score of the colour bins (H, W) of the pixels just
-    inside (inner (H, W) bool) and just outside (outer) a silhouette; 0 where either side
-    has fewer than 10 pixels. own: 1 leaves each pixel out of its own histogram, 0 not."""
-    fg_count = np.zeros(n_bins)
-    bg_count = np.zeros(n_bins)
-    n_in, n_out = 0, 0
-    h, w = bins.shape
-    for y in range(h):
-        for x in range(w):
-            if inner[y, x]:
-                fg_count[bins[y, x]] += 1.0
-                n_in += 1
-            elif outer[y, x]:
-                bg_count[bins[y, x]] += 1.0
-                n_out += 1
-    if n_in < 10 or n_out < 10:
-        return 0.0
-    floor = 0.5 / n_bins  # so that a lone colour is not certain
-    inside_right, outside_right = 0.0, 0.0
-    for y in range(h):
-        for x in range(w):
-            b = bins[y, x]
-            if inner[y, x]:
-                fg, bg = (fg_count[b] - own) / (n_in - own), bg_count[b] / n_out
-                inside_right += (fg + floor) / (fg + bg + 2 * floor)
-            elif outer[y, x]:
-                fg, bg = fg_count[b] / n_in, (bg_count[b] - own) / (n_out - own)
-                outside_right += (bg + floor) / (fg + bg + 2 * floor)
-    return 0.5 * (inside_right / n_in + outside_right / n_out)
-
-
-_FAR = 1 << 30  # a distance beyond any window (int32, as the distances)
-
-
-@njit(cache=True, nogil=True)
-def _row_distances(window: np.ndarray, want: bool, off_counts: bool):
-    """(left, right) (h, w) int32: how many columns to the left (right) of each pixel of
-    window (h, w) bool the nearest pixel of its row that is `want` lies (0: itself); with
-    off_counts, the columns beyond the window count as `want`, else as never (_FAR on)."""
-    h, w = window.shape
-    left = np.empty((h, w), np.int32)
-    right = np.empty((h, w), np.int32)
-    for y in range(h):
-        last = -1 if off_counts else -_FAR
-        for x in range(w):
-            if window[y, x] == want:
-                last = x
-            left[y, x] = x - last
-        following = w if off_counts else w + _FAR
-        for x in range(w - 1, -1, -1):
-            if window[y, x] == want:
-                following = x
-            right[y, x] = following - x
-    return left, right
-
-
-@njit(cache=True, nogil=True)
-def rim_agreement(bins: np.ndarray, mask: np.ndarray, band_px: int, spans: np.ndarray,
-                  n_bins: int, own: float) -> float:
-    """geometry.region.region_agreement's score of colour bins (H, W) and a silhouette
-    (H, W) uint8, its band the structuring element of `spans` (region.element_spans of
-    OpenCV's ellipse of side 2 band_px + 1): in a window band_px + 1 beyond the
-    silhouette's box, the pixels inside whose element holds a pixel outside (OpenCV's
-    erosion, outside the window counting empty) and those outside whose element holds one
-    inside (dilation), then split_agreement; 0 for a silhouette of fewer than 10 pixels.
-    Each element row is tested by the distance to the nearest such pixel of that row
-    (_row_distances), a few comparisons a pixel, one element row at a time over whole rows
-    of the window (a loop without branches, which the compiler vectorises)."""
-    count, ys0, ys1, xs0, xs1 = mask_box(mask)
-    if count < 10:
-        return 0.0
-    h, w = mask.shape
-    # The band lies within band_px of the silhouette's box: work on that window only.
-    y0, y1 = max(ys0 - band_px - 1, 0), min(ys1 + band_px + 2, h)
-    x0, x1 = max(xs0 - band_px - 1, 0), min(xs1 + band_px + 2, w)
-    window = mask[y0:y1, x0:x1] != 0
-    wh, ww = window.shape
-    out_left, out_right = _row_distances(window, False, True)
-    in_left, in_right = _row_distances(window, True, False)
-    # hit: the pixel's element holds a pixel of the other side.
-    hit = np.zeros((wh, ww), np.bool_)
-    r = spans.shape[0] // 2
-    for k in range(spans.shape[0]):
-        reach_left, reach_right = np.int32(-spans[k, 0]), np.int32(spans[k, 1])
-        for y in range(wh):
-            row = y + k - r
-            if (row < 0) | (row >= wh):  # rows off the window are empty
-                for x in range(ww):
-                    hit[y, x] |= window[y, x]
-                continue
-            for x in range(ww):
-                inside = window[y, x]
-                near_out = (out_left[row, x] <= reach_left) | (out_right[row, x] <= reach_right)
-                near_in = (in_left[row, x] <= reach_left) | (in_right[row, x] <= reach_right)
-                hit[y, x] |= (inside & near_out) | ((not inside) & near_in)
-    return split_agreement(bins[y0:y1, x0:x1], window & hit, (~window) & hit, n_bins, own)
 
 
 @njit(cache=True, nogil=True)
@@ -350,11 +251,20 @@ def silhouette_of(pose: np.ndarray, vertices: np.ndarray, faces: np.ndarray, fro
                   K: np.ndarray, side: int) -> np.ndarray:
     """geometry.silhouette.silhouette_raster's mask (side, side) uint8 of a mesh (V, 3),
     (F, 3) at a pose (4, 4) through K (3, 3) of the raster, front_sign as fill_mesh's."""
+    return silhouette_box_of(pose, vertices, faces, front_sign, K, side)[0]
+
+
+@njit(cache=True, nogil=True)
+def silhouette_box_of(pose: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
+                      front_sign: int, K: np.ndarray, side: int):
+    """(silhouette_of's mask, (y0, y1, x0, x1) the rows and columns that bound its set
+    pixels, fill_mesh's: y0 > y1 for none)."""
     mask = np.zeros((side, side), np.uint8)
+    box = (side, -1, side, -1)
     if min_depth(vertices, pose) > 0:
         uv, z = project_vertices(vertices, K, pose)
-        fill_mesh(uv, z, faces, mask, 0.5, front_sign)
-    return mask
+        box = fill_mesh(uv, z, faces, mask, 0.5, front_sign)
+    return mask, box
 
 
 @njit(cache=True, nogil=True)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from rgb2cad.geometry.raster_kernels import rim_agreement
+from rgb2cad.geometry.region_kernels import rim_agreement
 
 
 def colour_bins(rgb: np.ndarray, levels: int = 16) -> np.ndarray:
@@ -35,7 +35,7 @@ def region_agreement(bins: np.ndarray, mask: np.ndarray, band_px: int = 6,
     no split; 0 where either band has fewer than 10 pixels (a silhouette off the image or
     thinner than a pixel). `bins` from colour_bins with the same levels. The bands are
     OpenCV's erosion and dilation by an ellipse of side 2 band_px + 1, outside the image
-    counting as background (a compiled loop, raster_kernels.rim_agreement).
+    counting as background (a compiled loop, region_kernels.rim_agreement).
 
     With leave_one_out, each pixel's posterior comes from the histograms without it: a noisy
     photo's colours are each seen about once, so with itself counted every pixel looks like
@@ -56,7 +56,7 @@ def band_spans(band_px: int) -> np.ndarray:
 def element_spans(element: np.ndarray) -> np.ndarray:
     """(2r + 1, 2) int64 the first and last column offset (first <= 0 <= last) of each row of
     a structuring element (2r + 1, 2r + 1) whose rows are each one run through the centre
-    column (an ellipse's), as raster_kernels.rim_agreement takes it; ValueError for another
+    column (an ellipse's), as region_kernels.rim_agreement takes it; ValueError for another
     shape."""
     size = element.shape[0]
     r = size // 2

@@ -20,13 +20,13 @@ from rgb2cad.geometry.edge_kernels import (
     projected_similarity,
 )
 from rgb2cad.geometry.raster_kernels import (
-    block_means,
+    block_means_in_box,
     depth_of,
     in_front,
-    rim_agreement,
-    silhouette_of,
+    silhouette_box_of,
     soft_iou_of,
 )
+from rgb2cad.geometry.region_kernels import rim_agreement_in_box
 
 
 @njit(cache=True, nogil=True)
@@ -105,7 +105,10 @@ def silhouette_scores(pose: np.ndarray, fit_vertices: np.ndarray, fit_faces: np.
     (c, c) (pipeline.estimate.scoring.silhouette_fit's), and with `region` the agreement of its
     rim with the colour bins (side, side) (geometry.region.region_agreement's: band_px,
     spans from element_spans, n_bins), else 1."""
-    mask = silhouette_of(pose, fit_vertices, fit_faces, fit_sign, K_fit, side)
-    iou = soft_iou_of(block_means(mask, prob_map.shape[0]), prob_map)
-    agreement = rim_agreement(bins, mask, band_px, spans, n_bins, 0.0) if region else 1.0
+    mask, (y0, y1, x0, x1) = silhouette_box_of(pose, fit_vertices, fit_faces, fit_sign, K_fit,
+                                               side)
+    # The raster's box, from the fill, spares both a scan of the whole raster.
+    iou = soft_iou_of(block_means_in_box(mask, prob_map.shape[0], y0, y1, x0, x1), prob_map)
+    agreement = (rim_agreement_in_box(bins, mask, y0, y1, x0, x1, band_px, spans, n_bins, 0.0)
+                 if region else 1.0)
     return iou, agreement
