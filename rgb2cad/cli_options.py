@@ -72,8 +72,9 @@ HYPOTHESIS_OPTIONS = _stack(
              "aligned by edge ICP, are searched again for the fit to the power 0.25 times the "
              "evidence of the photo's edges, against chance, at the model's visible contour "
              "and crease edges, times the squared agreement of its silhouette with the photo's "
-             "colours (with the edge templates' starts, the 6 best aligned get 20 scores "
-             "each, then the 3 best 60 more); 0 switches the edge search off."),
+             "colours (with the edge templates' starts, the 6 best aligned, those within "
+             "0.8 of the best score, get 20 scores each, then the 3 best, within 0.85, 60 "
+             "more); 0 switches the edge search off."),
     click.option(
         "--template-candidates", type=click.IntRange(min=0), default=8, show_default=True,
         help="With the edge search, on photos with an object box: the model's edges seen "

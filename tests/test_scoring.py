@@ -301,3 +301,18 @@ def test_the_compiled_searches_move_as_the_python_search_does(repo):
     pose, value, _ = local_search(sharp, start, centre, 60, np.radians(5.0), 0.01)
     assert value > sharp(start)
     assert geodesic_distance(pose[:3, :3], true_pose[:3, :3]) < np.radians(4.0)
+
+
+def test_only_the_starts_and_results_near_the_best_are_searched_further():
+    """search.within_share keeps the (pose, score) pairs within a share of the best score,
+    in their order; share 0 keeps all, and the default shares are those the docs give."""
+    from rgb2cad.pipeline.estimate.config import EdgeConfig
+    from rgb2cad.pipeline.estimate.search import within_share
+
+    pairs = [(np.eye(4) * k, score) for k, score in enumerate([0.5, 0.8, 0.79, 1.0, 0.0])]
+    kept = within_share(pairs, 0.8)
+    assert [score for _, score in kept] == [0.8, 1.0]
+    assert kept[0][0] is pairs[1][0]
+    assert len(within_share(pairs, 0.0)) == 5 and within_share([], 0.9) == []
+    assert [s for _, s in within_share([(np.eye(4), 0.0), (np.eye(4), 0.0)], 0.8)] == [0, 0]
+    assert (EdgeConfig().start_share, EdgeConfig().refine_share) == (0.8, 0.85)

@@ -75,7 +75,8 @@ class EdgeConfig:
     """The edge search on a colour photo (beyond the paper, geometry.edges): the `candidates`
     best distinct candidates, aligned by `icp` iterations of edge ICP, are searched again for
     the edges' score x fit ** fit_power x region agreement ** RegionConfig.power:
-    `evaluations` scores each with the broad tolerance, then the `keep` best
+    `evaluations` scores each with the broad tolerance (the `starts` best aligned, those within
+    `start_share` of the best), then the `keep` best (within `refine_share` of the best)
     `refine_evaluations` more with the sharp one. 0 candidates switches it off."""
 
     # 3 scored the LM-O development set as 6 did (with the edge templates' 8 starts beside
@@ -86,7 +87,16 @@ class EdgeConfig:
     # the broad score get the broad search (0: all): 6 scored the LM-O development set as
     # all 11 did, 4 lost poses (docs/benchmarks.md).
     starts: int = 6
+    # Of those, only the starts whose broad score is at least this share of the best one's
+    # get the broad search, and of the `keep` best searched only those within refine_share
+    # of the best get the sharp one (0: all): a start or result further behind hardly ever
+    # overtakes the best in a search of a few dozen scores. From a record of every start
+    # searched and refined, 0.8 and 0.85 changed 1 of 166 LM-O development poses (one more
+    # right) and 2 of the demo's 108 views, and spared a seventh of the edge searches' time
+    # on LM-O, a quarter on the demo (docs/benchmarks.md).
+    start_share: float = 0.8
     keep: int = 3
+    refine_share: float = 0.85
     # With the region in the score, 40 left it unconverged; 60 scored the LM-O development
     # set instance for instance as 80 did, and the demo's views 96 of 108 against 97.
     refine_evaluations: int = 60

@@ -158,8 +158,20 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
     if settings.starts > 0:
         starts = sorted(starts, key=lambda pose_score: pose_score[1],
                         reverse=True)[:settings.starts]
+    starts = within_share(starts, settings.start_share)
     found = in_threads(lambda pose_score: local_search(
         broad, pose_score[0], centre, settings.evaluations, start_score=pose_score[1])[:2],
         starts, threads)
     found.sort(key=lambda pose_score: pose_score[1], reverse=True)
-    return in_threads(refined, found[:settings.keep], threads)
+    return in_threads(refined, within_share(found[:settings.keep], settings.refine_share),
+                      threads)
+
+
+def within_share(poses_scores: list[tuple[np.ndarray, float]],
+                 share: float) -> list[tuple[np.ndarray, float]]:
+    """The (pose, score) pairs whose score is at least `share` of the best one's, in their
+    order (all for share 0)."""
+    if not poses_scores:
+        return []
+    best = max(score for _, score in poses_scores)
+    return [(pose, score) for pose, score in poses_scores if score >= share * best]
