@@ -247,18 +247,12 @@ def depth_of(pose: np.ndarray, vertices: np.ndarray, faces: np.ndarray, front_si
 
 
 @njit(cache=True, nogil=True)
-def silhouette_of(pose: np.ndarray, vertices: np.ndarray, faces: np.ndarray, front_sign: int,
-                  K: np.ndarray, side: int) -> np.ndarray:
-    """geometry.silhouette.silhouette_raster's mask (side, side) uint8 of a mesh (V, 3),
-    (F, 3) at a pose (4, 4) through K (3, 3) of the raster, front_sign as fill_mesh's."""
-    return silhouette_box_of(pose, vertices, faces, front_sign, K, side)[0]
-
-
-@njit(cache=True, nogil=True)
 def silhouette_box_of(pose: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
                       front_sign: int, K: np.ndarray, side: int):
-    """(silhouette_of's mask, (y0, y1, x0, x1) the rows and columns that bound its set
-    pixels, fill_mesh's: y0 > y1 for none)."""
+    """(mask (side, side) uint8, box): geometry.silhouette.silhouette_raster's mask of a
+    mesh (V, 3), (F, 3) at a pose (4, 4) through K (3, 3) of the raster, front_sign as
+    fill_mesh's, and the rows and columns (y0, y1, x0, x1) that bound its set pixels,
+    fill_mesh's (y0 > y1 for none)."""
     mask = np.zeros((side, side), np.uint8)
     box = (side, -1, side, -1)
     if min_depth(vertices, pose) > 0:

@@ -8,9 +8,10 @@ import numpy as np
 from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.raster_kernels import (
     block_means,
+    block_means_in_box,
     fill_mesh,
     project_vertices,
-    silhouette_of,
+    silhouette_box_of,
     soft_iou_of,
 )
 
@@ -62,11 +63,18 @@ def silhouette_raster(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     lies behind the camera or there is no mesh. Pixels whose centres lie within half a pixel
     of the mesh are marked, so silhouettes grow by about half a pixel. winding as
     silhouette_mask's."""
+    return _drawn(vertices, faces, K, cam_from_obj, image_size, side, winding)[0].astype(bool)
+
+
+def _drawn(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, cam_from_obj: np.ndarray,
+           image_size: int, side: int, winding: int) -> tuple[np.ndarray, tuple]:
+    """silhouette_raster's mask (side, side) uint8 and the box (y0, y1, x0, x1) of its set
+    pixels (raster_kernels.silhouette_box_of)."""
     raster_from_image = scale_crop_matrix(0.0, 0.0, image_size, side)
-    return silhouette_of(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
-                         np.ascontiguousarray(vertices, dtype=np.float64),
-                         np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3),
-                         -int(winding), raster_from_image @ K, side).astype(bool)
+    return silhouette_box_of(np.ascontiguousarray(cam_from_obj, dtype=np.float64),
+                             np.ascontiguousarray(vertices, dtype=np.float64),
+                             np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3),
+                             -int(winding), raster_from_image @ K, side)
 
 
 def cell_coverage(raster: np.ndarray, cells: int) -> np.ndarray:
@@ -88,9 +96,10 @@ def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
         (cells, cells) floats in [0, 1]; all zeros if a vertex lies behind the camera or there
         is no mesh. Each cell is sampled supersample x supersample times (silhouette_raster).
     """
-    raster = silhouette_raster(vertices, faces, K, cam_from_obj, image_size,
-                               cells * supersample, winding)
-    return cell_coverage(raster, cells)
+    # The fill's box spares the cells' scan of the whole raster (as the search's scores).
+    raster, box = _drawn(vertices, faces, K, cam_from_obj, image_size, cells * supersample,
+                         winding)
+    return block_means_in_box(raster, cells, *box)
 
 
 def soft_iou(a: np.ndarray, b: np.ndarray) -> float:
