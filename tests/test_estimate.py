@@ -302,3 +302,35 @@ def test_of_a_catalogue_only_the_objects_in_doubt_are_searched(train_cache, tiny
                               config.replace(catalogue__search_doubt=0.0), outlines)
     for r in every:
         np.testing.assert_allclose(r.cam_from_obj, full[r.object_id].cam_from_obj)
+
+
+def test_an_estimate_holds_blas_to_one_thread_and_gives_it_back(train_cache, tiny_run, repo,
+                                                                 monkeypatch):
+    from threadpoolctl import ThreadpoolController
+
+    import rgb2cad.pipeline.estimate.estimator as estimator_module
+    from rgb2cad.images import read_image
+    from rgb2cad.pipeline.estimate import EstimateConfig, Estimator
+
+    blas = ThreadpoolController().select(user_api="blas")
+    if not blas.lib_controllers:
+        pytest.skip("numpy here has no BLAS that threadpoolctl sees")
+    inst = load_views(write_views_dataset(train_cache, train_cache.parent / "blas_views"))[0]
+    seen = []
+    inner = estimator_module.estimate_image
+
+    def recording(*args, **kwargs):
+        seen.append([lib.num_threads for lib in ThreadpoolController()
+                     .select(user_api="blas").lib_controllers])
+        return inner(*args, **kwargs)
+
+    monkeypatch.setattr(estimator_module, "estimate_image", recording)
+    estimator = Estimator.load(tiny_run, repo, EstimateConfig().replace(templates__candidates=0))
+    with blas.limit(limits=2):
+        before = [lib.num_threads for lib in blas.lib_controllers]
+        result = estimator.estimate(read_image(inst.image), inst.K, inst.bbox, inst.object_id)
+        after = [lib.num_threads for lib in ThreadpoolController()
+                 .select(user_api="blas").lib_controllers]
+    assert result.inliers > 0
+    # (a BLAS built for one thread, as OpenCV's own may be, stays at 1 throughout)
+    assert max(before) == 2 and seen == [[1] * len(before)] and after == before

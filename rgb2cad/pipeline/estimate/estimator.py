@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from rgb2cad.cache.repository import ObjectRepository, read_attrs, read_repository
 from rgb2cad.geometry.crop import Box
@@ -130,6 +131,10 @@ class Estimator:
         self.model, self.repos, self.config = model, repos, config
         self.outlines = OutlineCache()
         self.index = index
+        # numpy's BLAS (OpenBLAS) spins its idle threads for some 0.1 s after each threaded
+        # call (a matching's similarities), taking a core from the searches: an estimate
+        # keeps BLAS on one thread and parallelises its own work (SearchConfig.threads).
+        self._blas = ThreadpoolController().select(user_api="blas")
         if index is None and 0 < config.catalogue.index_from <= len(repos):
             self.index = CatalogueIndex.build(
                 lambda: ((oid, r.descriptors) for oid, r in repos.items()), config.catalogue)
@@ -169,5 +174,6 @@ class Estimator:
         else:
             raise EstimateError(f"unknown object id {object_id!r}; the repository holds "
                                 f"{', '.join(sorted(self.repos)[:10])}")
-        return estimate_image(self.model, image, np.asarray(K, dtype=np.float64), repos, bbox,
-                              self.config, self.outlines, self.index)
+        with self._blas.limit(limits=1):
+            return estimate_image(self.model, image, np.asarray(K, dtype=np.float64), repos,
+                                  bbox, self.config, self.outlines, self.index)
