@@ -62,21 +62,22 @@ def fill_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, mask: np.ndarray
             continue
         if area2 < 0:  # inside is then where every edge's distance is positive
             bx, by, cx, cy = cx, cy, bx, by
-        # Per edge p -> q: distance + grow = c + a y - k x, positive inside; strictly
-        # nearer than grow (a pixel centre exactly grow outside is not marked).
-        k0, a0, c0 = _edge_line(bx, by, cx, cy, grow - 1e-9)
-        k1, a1, c1 = _edge_line(cx, cy, ax, ay, grow - 1e-9)
-        k2, a2, c2 = _edge_line(ax, ay, bx, by, grow - 1e-9)
-        # Each edge's distance is linear along a row: the pixels within `grow` of the
-        # face form one span per row, its ends solved for rather than tested, and set as a
-        # slice (a third faster than pixel by pixel for the few pixels of a row).
+        # Per edge p -> q: its distance + grow, length x (c + a y - k x), is positive
+        # inside; strictly nearer than grow (a pixel centre exactly grow outside is not
+        # marked). Linear along a row, so the pixels within `grow` of the face form one
+        # span per row, its ends solved for rather than tested: x = base + slope y at each
+        # edge that bounds it (k != 0), whose two divisions are the face's, not the row's.
+        k0, a0, c0, slope0, base0 = _edge_line(bx, by, cx, cy, grow - 1e-9)
+        k1, a1, c1, slope1, base1 = _edge_line(cx, cy, ax, ay, grow - 1e-9)
+        k2, a2, c2, slope2, base2 = _edge_line(ax, ay, bx, by, grow - 1e-9)
         for y in range(y0, y1 + 1):
-            lo, hi = _cut(float(x0), float(x1), k0, c0 + a0 * y)
-            lo, hi = _cut(lo, hi, k1, c1 + a1 * y)
-            lo, hi = _cut(lo, hi, k2, c2 + a2 * y)
+            lo, hi = _cut(float(x0), float(x1), k0, a0, c0, slope0, base0, y)
+            lo, hi = _cut(lo, hi, k1, a1, c1, slope1, base1, y)
+            lo, hi = _cut(lo, hi, k2, a2, c2, slope2, base2, y)
             first, last = math.ceil(lo), math.floor(hi)
             if first <= last:
-                mask[y, first:last + 1] = 1
+                for x in range(first, last + 1):  # a few pixels: faster than a slice
+                    mask[y, x] = 1
                 y_lo, y_hi = min(y_lo, y), max(y_hi, y)
                 x_lo, x_hi = min(x_lo, first), max(x_hi, last)
     return y_lo, y_hi, x_lo, x_hi
@@ -92,22 +93,31 @@ def _corners(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, f: int):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _edge_line(px: float, py: float, qx: float, qy: float,
-               grow: float) -> tuple[float, float, float]:
-    """(k, a, c) of the signed distance from the edge p -> q plus grow, c + a y - k x."""
-    inv = 1.0 / max(math.sqrt((qx - px) ** 2 + (qy - py) ** 2), 1e-12)
-    k, a = (qy - py) * inv, (qx - px) * inv
-    return k, a, (k * px - a * py) + grow
+def _edge_line(px: float, py: float, qx: float, qy: float, grow: float):
+    """(k, a, c, slope, base) of the edge p -> q: its signed distance plus grow is
+    (c + a y - k x) / length, k 0 where the edge is level (|k| / length <= 1e-12); where k
+    is not 0, that is 0 at x = base + slope y."""
+    k, a = qy - py, qx - px
+    length = max(math.sqrt(k * k + a * a), 1e-12)
+    if abs(k) <= 1e-12 * length:
+        k = 0.0
+    c = (k * px - a * py) + grow * length
+    if k == 0.0:
+        return k, a, c, 0.0, 0.0
+    inverse = 1.0 / k
+    return k, a, c, a * inverse, c * inverse
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _cut(lo: float, hi: float, k: float, rhs: float) -> tuple[float, float]:
-    """[lo, hi] cut to where rhs - k x >= 0 (empty: hi < lo)."""
-    if k > 1e-12:
-        return lo, min(hi, rhs / k)
-    if k < -1e-12:
-        return max(lo, rhs / k), hi
-    return (lo, hi) if rhs >= 0.0 else (lo, lo - 1.0)
+def _cut(lo: float, hi: float, k: float, a: float, c: float, slope: float, base: float,
+         y: int) -> tuple[float, float]:
+    """[lo, hi] cut to where c + a y - k x >= 0 along row y (_edge_line's; empty: hi <
+    lo)."""
+    if k > 0.0:
+        return lo, min(hi, base + slope * y)
+    if k < 0.0:
+        return max(lo, base + slope * y), hi
+    return (lo, hi) if c + a * y >= 0.0 else (lo, lo - 1.0)
 
 
 @njit(cache=True, nogil=True)
