@@ -30,31 +30,46 @@ def split_agreement(bins: np.ndarray, inner: np.ndarray, outer: np.ndarray, n_bi
     """geometry.region.region_agreement's score of the colour bins (H, W) of the pixels just
     inside (inner (H, W) bool) and just outside (outer) a silhouette; 0 where either side
     has fewer than 10 pixels. own: 1 leaves each pixel out of its own histogram, 0 not."""
+    h, w = bins.shape
+    band_bins = np.empty(h * w, np.int64)
+    band_inside = np.empty(h * w, np.bool_)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            if inner[y, x] | outer[y, x]:
+                band_bins[count], band_inside[count] = bins[y, x], inner[y, x]
+                count += 1
+    return band_agreement(band_bins, band_inside, count, n_bins, own)
+
+
+@njit(cache=True, nogil=True)
+def band_agreement(band_bins: np.ndarray, band_inside: np.ndarray, count: int, n_bins: int,
+                   own: float) -> float:
+    """split_agreement of the first `count` pixels of a rim, listed in raster order: their
+    colour bins band_bins (N,) and whether each lies inside (band_inside (N,) bool; else
+    just outside). A list, not the window twice over: the rim is a fraction of it."""
     fg_count = np.zeros(n_bins)
     bg_count = np.zeros(n_bins)
     n_in, n_out = 0, 0
-    h, w = bins.shape
-    for y in range(h):
-        for x in range(w):
-            if inner[y, x]:
-                fg_count[bins[y, x]] += 1.0
-                n_in += 1
-            elif outer[y, x]:
-                bg_count[bins[y, x]] += 1.0
-                n_out += 1
+    for i in range(count):
+        if band_inside[i]:
+            fg_count[band_bins[i]] += 1.0
+            n_in += 1
+        else:
+            bg_count[band_bins[i]] += 1.0
+            n_out += 1
     if n_in < 10 or n_out < 10:
         return 0.0
     floor = 0.5 / n_bins  # so that a lone colour is not certain
     inside_right, outside_right = 0.0, 0.0
-    for y in range(h):
-        for x in range(w):
-            b = bins[y, x]
-            if inner[y, x]:
-                fg, bg = (fg_count[b] - own) / (n_in - own), bg_count[b] / n_out
-                inside_right += (fg + floor) / (fg + bg + 2 * floor)
-            elif outer[y, x]:
-                fg, bg = fg_count[b] / n_in, (bg_count[b] - own) / (n_out - own)
-                outside_right += (bg + floor) / (fg + bg + 2 * floor)
+    for i in range(count):
+        b = band_bins[i]
+        if band_inside[i]:
+            fg, bg = (fg_count[b] - own) / (n_in - own), bg_count[b] / n_out
+            inside_right += (fg + floor) / (fg + bg + 2 * floor)
+        else:
+            fg, bg = fg_count[b] / n_in, (bg_count[b] - own) / (n_out - own)
+            outside_right += (bg + floor) / (fg + bg + 2 * floor)
     return 0.5 * (inside_right / n_in + outside_right / n_out)
 
 
@@ -113,11 +128,11 @@ def rim_agreement_in_box(bins: np.ndarray, mask: np.ndarray, ys0: int, ys1: int,
     element of `spans` (region.element_spans of OpenCV's ellipse of side 2 band_px + 1): in a
     window band_px + 1 beyond that box, the pixels inside whose element holds a pixel outside
     (OpenCV's erosion, outside the window counting empty) and those outside whose element
-    holds one inside (dilation), then split_agreement, which is 0 where either band has
-    fewer than 10 pixels. Each element row is tested by the distance to the nearest such
-    pixel of that row (_row_distances), a few comparisons a pixel, one element row at a time
-    over whole rows of the window (a loop without branches, which the compiler
-    vectorises)."""
+    holds one inside (dilation), then band_agreement (split_agreement's) of those pixels,
+    listed in one pass, which is 0 where either band has fewer than 10 pixels. Each element
+    row is tested by the distance to the nearest such pixel of that row (_row_distances), a
+    few comparisons a pixel, one element row at a time over whole rows of the window (a loop
+    without branches, which the compiler vectorises)."""
     if (ys0 > ys1) | (xs0 > xs1):
         return 0.0
     h, w = mask.shape
@@ -143,4 +158,12 @@ def rim_agreement_in_box(bins: np.ndarray, mask: np.ndarray, ys0: int, ys1: int,
                 near_out = (out_left[row, x] <= reach_left) | (out_right[row, x] <= reach_right)
                 near_in = (in_left[row, x] <= reach_left) | (in_right[row, x] <= reach_right)
                 hit[y, x] |= (inside & near_out) | ((not inside) & near_in)
-    return split_agreement(bins[y0:y1, x0:x1], window & hit, (~window) & hit, n_bins, own)
+    band_bins = np.empty(wh * ww, np.int64)
+    band_inside = np.empty(wh * ww, np.bool_)
+    count = 0
+    for y in range(wh):
+        for x in range(ww):
+            if hit[y, x]:
+                band_bins[count], band_inside[count] = bins[y0 + y, x0 + x], window[y, x]
+                count += 1
+    return band_agreement(band_bins, band_inside, count, n_bins, own)
