@@ -21,7 +21,9 @@ Real photos (--real RUN REPO DATASET): the estimate of each instance of a data s
 instance first, untimed), with the default settings and without the pose search side by
 side: ms per instance, and its ratio to the network's own forward pass measured warm in the
 same run (the target: at most 4x); PoseResult.seconds["network"], the network's time inside
-the estimates, is printed beside it (on a noisy machine the two differ by tens of ms).
+the estimates, is printed beside it with the ratio to it: on a noisy machine the warm pass
+swings by a third within minutes, and the network's time inside the same estimates is the
+steadier denominator (it is measured on the same photos at the same moments).
 --identify adds rows without the object given (every object of the repository tried): the
 pose search for the objects the cheap stages leave in doubt (the default) and for all 5 PnP
 candidates.
@@ -185,8 +187,8 @@ def real_photos(run_dir: str, repo_path: str, spec: str, every: int, min_visib: 
         which = "" if given else f", right object {named / len(total):.2f}"
         print(f"  {label:24s}: {t:7.1f} ms per instance (median "
               f"{np.median(total) * 1000:.1f}), {t / n:5.1f}x the network (inside the "
-              f"estimate {inside:5.1f} ms); Acc_pi/6 {right / len(total):.2f}{which}",
-              flush=True)
+              f"estimate {inside:5.1f} ms: {t / inside:4.1f}x); Acc_pi/6 "
+              f"{right / len(total):.2f}{which}", flush=True)
 
 
 def _within_30_degrees(cam_from_obj: np.ndarray, inst) -> bool:
