@@ -156,6 +156,17 @@ def test_descriptor_fit_is_one_where_the_photo_shows_the_models_descriptors(repo
                              16.0, 0.0, None, K, 256, desc_map)
     assert len(first) >= 3
     assert abs(descriptor_fit(features, chair, pose) - 1.0) < 1e-3  # float16 storage
+    # The similarities are computed as the fit asks: the entries it read equal the whole
+    # product's, the others are not computed, and reading them again scores the same.
+    from rgb2cad.pipeline.estimate.scoring import descriptor_arguments
+
+    arguments = descriptor_arguments(features, chair)
+    cells_desc, keypoint_desc, similarity = arguments[4:7]
+    done = np.isfinite(similarity)
+    whole = cells_desc.astype(np.float64) @ keypoint_desc.astype(np.float64).T
+    assert 3 <= done.sum() < done.size
+    np.testing.assert_allclose(similarity[done], whole[done], rtol=1e-12, atol=1e-12)
+    assert descriptor_fit(features, chair, pose) == descriptor_fit(features, chair, pose)
     centre = chair.outline_vertices.mean(axis=0)
     turned = look_at_pose(centre, float(np.linalg.norm(pose[:3, 3])), 2.0, -0.5, 0.0,
                           chair.up_axis)

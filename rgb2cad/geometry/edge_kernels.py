@@ -117,10 +117,14 @@ def _shown_edges(adjacent: np.ndarray, crease: np.ndarray, normals: np.ndarray,
 
 @njit(cache=True, nogil=True)
 def projected_similarity(xyz: np.ndarray, cam_from_obj: np.ndarray, K: np.ndarray,
-                         stride: float, h: int, w: int, similarity: np.ndarray) -> float:
+                         stride: float, h: int, w: int, cells: np.ndarray,
+                         descriptors: np.ndarray, similarity: np.ndarray) -> float:
     """The sum over points xyz (N, 3), object frame, of similarity[cell, i] (h * w, N) at
     the cell (row * w + col, cells of `stride` px) each projects into at a pose; points
-    behind the camera or off the grid add 0."""
+    behind the camera or off the grid add 0. An entry that is NaN is computed first, the
+    product of the cell's descriptor cells[cell] (h * w, D) with descriptors[i] (N, D), and
+    kept: a photo's searches ask for a few thousand of the entries, not for all of them.
+    Threads that fill the same entry at once write the same value."""
     total = 0.0
     for i in range(xyz.shape[0]):
         x, y, z = transform_point(cam_from_obj, xyz[i, 0], xyz[i, 1], xyz[i, 2])
@@ -131,8 +135,29 @@ def projected_similarity(xyz: np.ndarray, cam_from_obj: np.ndarray, K: np.ndarra
             continue
         col, row = math.floor(u / stride), math.floor(v / stride)
         if (col >= 0) & (col < w) & (row >= 0) & (row < h):
-            total += similarity[row * w + col, i]
+            cell = row * w + col
+            value = similarity[cell, i]
+            if math.isnan(value):
+                value = _dot(cells[cell], descriptors[i])
+                similarity[cell, i] = value
+            total += value
     return total
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """a . b of two vectors (D,), summed in float64 in four interleaved partial sums (the
+    loop then runs four products at once)."""
+    s0, s1, s2, s3 = 0.0, 0.0, 0.0, 0.0
+    n = a.shape[0] - a.shape[0] % 4
+    for k in range(0, n, 4):
+        s0 += np.float64(a[k]) * np.float64(b[k])
+        s1 += np.float64(a[k + 1]) * np.float64(b[k + 1])
+        s2 += np.float64(a[k + 2]) * np.float64(b[k + 2])
+        s3 += np.float64(a[k + 3]) * np.float64(b[k + 3])
+    for k in range(n, a.shape[0]):
+        s0 += np.float64(a[k]) * np.float64(b[k])
+    return (s0 + s1) + (s2 + s3)
 
 
 @njit(cache=True, nogil=True)

@@ -42,7 +42,8 @@ def edge_pose_score(pose: np.ndarray,
                     closeness: np.ndarray, gradient: np.ndarray, chance: np.ndarray,
                     p_contour: float, p_crease: float, norm_points: float,
                     view_rotations: np.ndarray, described: np.ndarray, offsets: np.ndarray,
-                    xyz: np.ndarray, similarity: np.ndarray, K_desc: np.ndarray,
+                    xyz: np.ndarray, cells: np.ndarray, descriptors: np.ndarray,
+                    similarity: np.ndarray, K_desc: np.ndarray,
                     stride: float, h: int, w: int,
                     fit_power: float, region_power: float) -> float:
     """pipeline.estimate.scoring.edge_scorer's score of a pose (4, 4) with the evidence
@@ -66,21 +67,24 @@ def edge_pose_score(pose: np.ndarray,
     agreement = 0.5 * (1.0 + math.tanh(0.5 * llr))
     iou, region = silhouette_scores(pose, fit_vertices, fit_faces, fit_sign, K_fit, side,
                                     prob_map, bins, band_px, spans, n_bins, True)
-    descriptor = descriptor_score(pose, view_rotations, described, offsets, xyz, similarity,
-                                  K_desc, stride, h, w)
+    descriptor = descriptor_score(pose, view_rotations, described, offsets, xyz, cells,
+                                  descriptors, similarity, K_desc, stride, h, w)
     return agreement * (iou * descriptor) ** fit_power * region ** region_power
 
 
 @njit(cache=True, nogil=True)
 def descriptor_score(pose: np.ndarray, view_rotations: np.ndarray, described: np.ndarray,
-                     offsets: np.ndarray, xyz: np.ndarray, similarity: np.ndarray,
-                     K: np.ndarray, stride: float, h: int, w: int) -> float:
+                     offsets: np.ndarray, xyz: np.ndarray, cells: np.ndarray,
+                     descriptors: np.ndarray, similarity: np.ndarray, K: np.ndarray,
+                     stride: float, h: int, w: int) -> float:
     """pipeline.estimate.scoring.descriptor_fit of a pose (4, 4): of the repository view
     whose rotation (view_rotations (V, 3, 3)) is nearest the pose's among the described
     (V,) ones (those with keypoints), the mean similarity of its keypoints xyz[offsets[v]:
     offsets[v + 1]] (N, 3), object frame, to the photo's descriptors in the cell (of
-    `stride` px, h x w of them, through K (3, 3)) each projects into (similarity (h * w,
-    N), 0 off the grid), at least 0; 1 without views, 0 where none has keypoints."""
+    `stride` px, h x w of them, through K (3, 3)) each projects into, at least 0; 1 without
+    views, 0 where none has keypoints. The similarities: edge_kernels.projected_similarity's
+    of the cells' descriptors cells (h * w, D) and the keypoints' descriptors (N, D), kept
+    in similarity (h * w, N) (NaN where not yet computed); points off the grid add 0."""
     if view_rotations.shape[0] == 0:
         return 1.0
     # The nearest view with keypoints: a thin part seen end-on may leave a view none, and
@@ -89,8 +93,8 @@ def descriptor_score(pose: np.ndarray, view_rotations: np.ndarray, described: np
     if nearest < 0:
         return 0.0
     start, stop = offsets[nearest], offsets[nearest + 1]
-    total = projected_similarity(xyz[start:stop], pose, K, stride, h, w,
-                                 similarity[:, start:stop])
+    total = projected_similarity(xyz[start:stop], pose, K, stride, h, w, cells,
+                                 descriptors[start:stop], similarity[:, start:stop])
     return max(0.0, total / (stop - start))
 
 

@@ -92,26 +92,32 @@ def descriptor_arguments(features: PhotoFeatures, repo: ObjectRepository) -> tup
     """The arguments of geometry.score_kernels.descriptor_score after the pose, gathered once
     a photo and object (features.score_cache): the repository views' rotations, which have
     keypoints, the keypoints grouped by view (offsets (V + 1,) into xyz (N, 3)), the
-    similarity (h * w, N) of every cell of the photo's descriptor map to each, and the
-    cells' camera; no views (descriptor fit 1) where there is no map."""
+    descriptors of the photo's cells (h * w, D) and of the keypoints (N, D), the similarity
+    of each cell to each keypoint (h * w, N), NaN until a score asks for it, and the cells'
+    camera; no views (descriptor fit 1) where there is no map."""
     return features.cached((repo.object_id, "descriptors"),
                            lambda: _descriptor_arrays(features, repo))
 
 
 def _descriptor_arrays(features: PhotoFeatures, repo: ObjectRepository) -> tuple:
-    """descriptor_arguments' arrays, computed."""
+    """descriptor_arguments' arrays, gathered. The similarities are computed as the scores
+    ask (edge_kernels.projected_similarity): all of them, one product of (h * w, D) and
+    (D, N), took 7-22 ms of one core a photo and object, and the searches read some
+    thousands of the 100,000."""
     views = len(repo.view_cam_from_obj) if features.desc_map is not None else 0
     if views == 0:
+        empty = np.zeros((0, 0), np.float32)
         return (np.zeros((0, 3, 3)), np.zeros(0, bool), np.zeros(1, np.int64),
-                np.zeros((0, 3)), np.zeros((0, 0)), np.eye(3), 1.0, 0, 0)
+                np.zeros((0, 3)), empty, empty, np.zeros((0, 0)), np.eye(3), 1.0, 0, 0)
     h, w = features.desc_map.shape[:2]
     counts = np.bincount(repo.view, minlength=views)
     order = np.argsort(repo.view, kind="stable")  # each view's keypoints in file order
     return (np.ascontiguousarray(repo.view_cam_from_obj[:, :3, :3], dtype=np.float64),
             counts > 0, np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
             np.ascontiguousarray(repo.xyz[order], dtype=np.float64),
-            np.ascontiguousarray(features.desc_map.reshape(h * w, -1)
-                                 @ repo.descriptors[order].T, dtype=np.float64),
+            np.ascontiguousarray(features.desc_map.reshape(h * w, -1), dtype=np.float32),
+            np.ascontiguousarray(repo.descriptors[order], dtype=np.float32),
+            np.full((h * w, len(order)), np.nan),
             np.ascontiguousarray(features.K_crop, dtype=np.float64),
             float(features.input_size / w), h, w)
 
