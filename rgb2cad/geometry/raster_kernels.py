@@ -137,9 +137,11 @@ def z_buffer_mesh(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, depth: np.nd
             continue
         if (abs(area) <= 1e-12) | (area * front_sign < 0):
             continue
-        iz0, iz1, iz2 = 1.0 / z[faces[f, 0]], 1.0 / z[faces[f, 1]], 1.0 / z[faces[f, 2]]
         x0, x1 = _span(min(ax, bx, cx), max(ax, bx, cx), w)
         y0, y1 = _span(min(ay, by, cy), max(ay, by, cy), h)
+        if (x0 > x1) | (y0 > y1):  # no pixel centre in its box: most faces of a coarse raster
+            continue
+        iz0, iz1, iz2 = 1.0 / z[faces[f, 0]], 1.0 / z[faces[f, 1]], 1.0 / z[faces[f, 2]]
         for y in range(y0, y1 + 1):
             for x in range(x0, x1 + 1):
                 w0 = ((bx - x) * (cy - y) - (by - y) * (cx - x)) / area
