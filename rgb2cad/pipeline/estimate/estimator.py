@@ -24,6 +24,7 @@ from rgb2cad.pipeline.estimate.matching import match_object
 from rgb2cad.pipeline.estimate.outline import OutlineCache
 from rgb2cad.pipeline.estimate.result import PoseResult
 from rgb2cad.pipeline.estimate.scoring import presence
+from rgb2cad.pipeline.estimate.search import in_threads, search_threads
 from rgb2cad.pipeline.estimate.shortlist import CatalogueIndex, catalogue_index
 from rgb2cad.pipeline.estimate.solve import solve_object
 
@@ -53,8 +54,11 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
         candidates = {oid: repos[oid] for oid in index.shortlist(features.descriptors,
                                                                   config.catalogue)
                       if oid in repos}
-    shortlisting = time.perf_counter() - t0
-    matched = [match_object(features, repo, config.matching) for repo in candidates.values()]
+    # The objects in threads: numpy's BLAS, on one thread in an estimate (Estimator), would
+    # match a catalogue's objects one core at a time.
+    matched = in_threads(lambda repo: match_object(features, repo, config.matching),
+                         list(candidates.values()), search_threads(config))
+    matching = time.perf_counter() - t0
     matched.sort(key=lambda m: m.score, reverse=True)
     # PnP for the best-matching few only: a catalogue of 100 costs 100 matchings, not 100 PnPs.
     results = _solve_candidates(features, matched[:config.matching.pnp_candidates], K, config,
@@ -77,7 +81,7 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
         best.object_id, ok, best.cam_from_obj, az, el, inplane, best.inliers,
         best.matches, best.fit,
         {"network": features.seconds,
-         "matching": shortlisting + sum(m.seconds for m in matched),
+         "matching": matching,
          "pnp": sum(r.seconds_pnp for r in results)},
         reason, runner_up, located, best.inlier_pixels, evidence=evidence)
 
