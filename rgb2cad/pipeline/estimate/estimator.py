@@ -38,7 +38,8 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     map (H, W), see photo_features) with intrinsics K (3, 3). Without a bbox a colour
     photo's object is located first (LocateConfig). `outlines` keeps what is derived from
     the repositories' meshes between calls (an Estimator passes its own); `index`
-    shortlists the objects of a large catalogue that are matched (shortlist)."""
+    shortlists the objects of a large catalogue that are matched (shortlist). Estimator.estimate
+    also holds numpy's BLAS to one thread around it, which a direct caller may want too."""
     outlines = outlines or OutlineCache()
     features = photo_features(model, image, K, bbox, config)
     located = None
