@@ -30,24 +30,25 @@ def split_agreement(bins: np.ndarray, inner: np.ndarray, outer: np.ndarray, n_bi
     """geometry.region.region_agreement's score of the colour bins (H, W) of the pixels just
     inside (inner (H, W) bool) and just outside (outer) a silhouette; 0 where either side
     has fewer than 10 pixels. own: 1 leaves each pixel out of its own histogram, 0 not."""
+    return band_agreement(bins, inner, inner | outer, n_bins, own)
+
+
+@njit(cache=True, nogil=True)
+def band_agreement(bins: np.ndarray, inside: np.ndarray, band: np.ndarray, n_bins: int,
+                   own: float) -> float:
+    """split_agreement of the pixels of a rim, band (H, W) bool, those of inside (H, W) bool
+    just inside the silhouette and the others just outside, of colour bins (H, W). The rim's
+    pixels are listed first, in raster order, and the histograms and posteriors run over the
+    list, not the window twice over: the rim is a fraction of it."""
     h, w = bins.shape
     band_bins = np.empty(h * w, np.int64)
     band_inside = np.empty(h * w, np.bool_)
     count = 0
     for y in range(h):
         for x in range(w):
-            if inner[y, x] | outer[y, x]:
-                band_bins[count], band_inside[count] = bins[y, x], inner[y, x]
+            if band[y, x]:
+                band_bins[count], band_inside[count] = bins[y, x], inside[y, x]
                 count += 1
-    return band_agreement(band_bins, band_inside, count, n_bins, own)
-
-
-@njit(cache=True, nogil=True)
-def band_agreement(band_bins: np.ndarray, band_inside: np.ndarray, count: int, n_bins: int,
-                   own: float) -> float:
-    """split_agreement of the first `count` pixels of a rim, listed in raster order: their
-    colour bins band_bins (N,) and whether each lies inside (band_inside (N,) bool; else
-    just outside). A list, not the window twice over: the rim is a fraction of it."""
     fg_count = np.zeros(n_bins)
     bg_count = np.zeros(n_bins)
     n_in, n_out = 0, 0
@@ -129,7 +130,7 @@ def rim_agreement_in_box(bins: np.ndarray, mask: np.ndarray, ys0: int, ys1: int,
     window band_px + 1 beyond that box, the pixels inside whose element holds a pixel outside
     (OpenCV's erosion, outside the window counting empty) and those outside whose element
     holds one inside (dilation), then band_agreement (split_agreement's) of those pixels,
-    listed in one pass, which is 0 where either band has fewer than 10 pixels. Each element
+    which is 0 where either band has fewer than 10 pixels. Each element
     row is tested by the distance to the nearest such pixel of that row (_row_distances), a
     few comparisons a pixel, one element row at a time over whole rows of the window (a loop
     without branches, which the compiler vectorises)."""
@@ -158,12 +159,4 @@ def rim_agreement_in_box(bins: np.ndarray, mask: np.ndarray, ys0: int, ys1: int,
                 near_out = (out_left[row, x] <= reach_left) | (out_right[row, x] <= reach_right)
                 near_in = (in_left[row, x] <= reach_left) | (in_right[row, x] <= reach_right)
                 hit[y, x] |= (inside & near_out) | ((not inside) & near_in)
-    band_bins = np.empty(wh * ww, np.int64)
-    band_inside = np.empty(wh * ww, np.bool_)
-    count = 0
-    for y in range(wh):
-        for x in range(ww):
-            if hit[y, x]:
-                band_bins[count], band_inside[count] = bins[y0 + y, x0 + x], window[y, x]
-                count += 1
-    return band_agreement(band_bins, band_inside, count, n_bins, own)
+    return band_agreement(bins[y0:y1, x0:x1], window, hit, n_bins, own)
