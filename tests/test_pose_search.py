@@ -3,7 +3,13 @@
 import cv2
 import numpy as np
 
-from rgb2cad.geometry.pose_search import local_search, moved_pose, place_on_mask, turned_about
+from rgb2cad.geometry.pose_search import (
+    local_search,
+    moved_pose,
+    place_on_mask,
+    place_views_on_mask,
+    turned_about,
+)
 from rgb2cad.geometry.silhouette import silhouette_cells
 from rgb2cad.geometry.viewpoint import geodesic_distance, look_at_pose
 from rgb2cad.pipeline.render.builtin_objects import builtin_mesh
@@ -91,6 +97,46 @@ def test_placement_on_the_silhouette_of_the_true_pose_finds_its_translation():
     assert np.linalg.norm(pose[:3, 3] - true_pose[:3, 3]) < 0.05 * np.linalg.norm(true_pose[:3, 3])
     assert place_on_mask(vertices, faces, true_pose[:3, :3], centre, K, 256,
                          np.zeros((16, 16)), 10.0) is None
+
+
+def _placed_by_numpy(vertices, faces, rotation, centre, K, size, mask, reference_depth):
+    """The placement as numpy would do it: the silhouette's cells summed at each depth."""
+    cells = mask.shape[0]
+    mass = float(mask.sum())
+    rows, cols = np.mgrid[:cells, :cells]
+    u = ((cols * mask).sum() / mass + 0.5) * (size / cells) - 0.5
+    v = ((rows * mask).sum() / mass + 0.5) * (size / cells) - 0.5
+    ray = np.linalg.solve(K, np.array([u, v, 1.0]))
+    ray = ray / ray[2]
+    pose, depth = np.eye(4), reference_depth
+    pose[:3, :3] = rotation
+    pose[:3, 3] = ray * depth - rotation @ centre
+    for _ in range(2):
+        depth = depth * np.sqrt(silhouette_cells(vertices, faces, K, pose, size, cells).sum()
+                                / mass)
+        pose[:3, 3] = ray * depth - rotation @ centre
+    return pose
+
+
+def test_placing_many_views_at_once_gives_each_the_pose_numpy_would_bit_for_bit():
+    mesh = builtin_mesh("mug")
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
+    true_pose = look_at_pose(centre, 3.0, 0.5, 0.3, 0.0, "z")
+    mask = silhouette_cells(vertices, faces, K, true_pose, 256, 16)
+    rotations = np.stack([look_at_pose(centre, 3.0, a, e, 0.2, "z")[:3, :3]
+                          for a in (0.0, 1.0, 2.5) for e in (-0.4, 0.6)])
+    placed = place_views_on_mask(vertices, faces, rotations, centre, K, 256, mask, 10.0)
+    assert len(placed) == len(rotations)
+    for rotation, pose in zip(rotations, placed, strict=True):
+        expected = _placed_by_numpy(vertices, faces, rotation, centre, K, 256, mask, 10.0)
+        assert np.array_equal(pose, expected)
+        assert np.array_equal(pose, place_on_mask(vertices, faces, rotation, centre, K, 256,
+                                                  mask, 10.0))
+    # An empty silhouette (the mesh behind the camera at the reference depth) is not placed.
+    assert place_views_on_mask(vertices, faces, rotations[:2], centre, K, 256, mask,
+                               -10.0) == [None, None]
 
 
 def test_work_in_background_runs_beside_the_caller_only_with_threads_to_spare():

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from rgb2cad.geometry import search_kernels
-from rgb2cad.geometry.silhouette import silhouette_cells
+from rgb2cad.geometry.crop import scale_crop_matrix
+from rgb2cad.geometry.silhouette import CELL_SUPERSAMPLE
 
 
 def turned_about(cam_from_obj: np.ndarray, centre_obj: np.ndarray,
@@ -98,10 +99,21 @@ def place_on_mask(vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,
     Returns:
         cam_from_obj (4, 4), or None for an empty mask or an empty silhouette.
     """
+    return place_views_on_mask(vertices, faces, rotation[None], centre_obj, K, image_size,
+                               mask_cells, reference_depth, winding)[0]
+
+
+def place_views_on_mask(vertices: np.ndarray, faces: np.ndarray, rotations: np.ndarray,
+                        centre_obj: np.ndarray, K: np.ndarray, image_size: int,
+                        mask_cells: np.ndarray, reference_depth: float,
+                        winding: int = 0) -> list[np.ndarray | None]:
+    """place_on_mask of each rotation (V, 3, 3), the mask's ray found once and the
+    silhouettes drawn and measured in one compiled call (search_kernels.placed_poses, which
+    holds no lock): [cam_from_obj (4, 4) or None] (V,)."""
     cells = mask_cells.shape[0]
     mass = float(mask_cells.sum())
-    if mass <= 0:
-        return None
+    if mass <= 0 or len(rotations) == 0:
+        return [None] * len(rotations)
     stride = image_size / cells
     rows, cols = np.mgrid[:cells, :cells]
     # A cell's centre is at pixel (index + 0.5) * stride - 0.5 (OpenCV pixel centres).
@@ -109,17 +121,12 @@ def place_on_mask(vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,
     v = ((rows * mask_cells).sum() / mass + 0.5) * stride - 0.5
     ray = np.linalg.solve(K, np.array([u, v, 1.0]))
     ray = ray / ray[2]
-    pose = np.eye(4)
-    pose[:3, :3] = rotation
-    pose[:3, 3] = ray * reference_depth - rotation @ centre_obj
-    depth = reference_depth
-    # Twice: at the reference depth the silhouette covers few cells, and its area on the
-    # grid is coarse; the second estimate measures it at about the right size.
-    for _ in range(2):
-        area = silhouette_cells(vertices, faces, K, pose, image_size, cells,
-                                winding=winding).sum()
-        if area <= 0:
-            return None
-        depth = depth * np.sqrt(area / mass)
-        pose[:3, 3] = ray * depth - rotation @ centre_obj
-    return pose
+    side = cells * CELL_SUPERSAMPLE  # silhouette_cells' rasters
+    offsets = np.array([rotation @ centre_obj for rotation in rotations], dtype=np.float64)
+    poses, placed = search_kernels.placed_poses(
+        np.ascontiguousarray(rotations, dtype=np.float64), offsets,
+        np.ascontiguousarray(vertices, dtype=np.float64),
+        np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3), -int(winding),
+        scale_crop_matrix(0.0, 0.0, image_size, side) @ K, side, cells, ray, mass,
+        float(reference_depth))
+    return [pose if ok else None for pose, ok in zip(poses, placed, strict=True)]

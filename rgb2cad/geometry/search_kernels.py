@@ -13,6 +13,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from rgb2cad.geometry.raster_kernels import silhouette_box_of
 from rgb2cad.geometry.score_kernels import descriptor_score, edge_pose_score, silhouette_scores
 
 _SLOTS = 12  # (move, sign): move 0..5 each way, slot = 2 move + (0 for +, 1 for -)
@@ -163,3 +164,44 @@ def fit_pose_search(cam_from_obj: np.ndarray, centre_obj: np.ndarray, evaluation
     while search.slot >= 0:
         search = stepped(search, fit_pose_score(search.pose, *arguments))
     return search.best_pose, search.best, int(search.state[0])
+
+
+@njit(cache=True, nogil=True)
+def placed_poses(rotations: np.ndarray, offsets: np.ndarray, vertices: np.ndarray,
+                 faces: np.ndarray, front_sign: int, K_raster: np.ndarray, side: int,
+                 cells: int, ray: np.ndarray, mass: float,
+                 reference_depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """geometry.pose_search.place_views_on_mask's loop: (poses (V, 4, 4), placed (V,) bool)
+    of each rotation (V, 3, 3), whose object centre (offsets (V, 3) = rotation @ centre)
+    goes on the ray (3,) at the depth where its silhouette's area on the cells x cells grid
+    (the mesh (P, 3), (F, 3) drawn at side px through K_raster, front_sign as fill_mesh's)
+    matches the mask's mass; not placed where a silhouette is empty."""
+    n = rotations.shape[0]
+    poses = np.zeros((n, 4, 4))
+    placed = np.zeros(n, np.bool_)
+    samples = (side // cells) ** 2
+    for i in range(n):
+        pose = np.eye(4)
+        pose[:3, :3] = rotations[i]
+        for r in range(3):
+            pose[r, 3] = ray[r] * reference_depth - offsets[i, r]
+        depth = reference_depth
+        ok = True
+        for _ in range(2):
+            mask, (y0, y1, x0, x1) = silhouette_box_of(pose, vertices, faces, front_sign,
+                                                       K_raster, side)
+            count = 0
+            for y in range(y0, y1 + 1):
+                for x in range(x0, x1 + 1):
+                    count += mask[y, x]
+            # The cells' coverage summed: each count / samples is exact for 8 x 8 samples.
+            area = count / samples
+            if area <= 0:
+                ok = False
+                break
+            depth = depth * math.sqrt(area / mass)
+            for r in range(3):
+                pose[r, 3] = ray[r] * depth - offsets[i, r]
+        poses[i] = pose
+        placed[i] = ok
+    return poses, placed

@@ -15,6 +15,9 @@ from rgb2cad.geometry.raster_kernels import (
     soft_iou_of,
 )
 
+# silhouette_cells' samples across a cell, each way (the placements' too).
+CELL_SUPERSAMPLE = 8
+
 
 def mesh_winding(vertices: np.ndarray, faces: np.ndarray) -> int:
     """1 where a mesh (V, 3), (F, 3) is closed and its faces wind counter-clockwise seen from
@@ -85,7 +88,7 @@ def cell_coverage(raster: np.ndarray, cells: int) -> np.ndarray:
 
 def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
                      cam_from_obj: np.ndarray, image_size: int, cells: int,
-                     supersample: int = 8, winding: int = 0) -> np.ndarray:
+                     supersample: int = CELL_SUPERSAMPLE, winding: int = 0) -> np.ndarray:
     """Fraction of each cell that the mesh covers when seen at `cam_from_obj`.
 
     Args:

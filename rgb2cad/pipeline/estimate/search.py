@@ -13,7 +13,7 @@ import torch
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.edge_templates import match_templates, template_pose
 from rgb2cad.geometry.edges import MeshEdges, align_edges
-from rgb2cad.geometry.pose_search import local_search, place_on_mask
+from rgb2cad.geometry.pose_search import local_search, place_views_on_mask
 from rgb2cad.geometry.viewpoint import geodesic_distances
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
@@ -91,14 +91,16 @@ def ranked(candidates: list[Candidate], factor: Callable[[Candidate], float],
 def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
                       centre: np.ndarray, threads: int = 1) -> list[np.ndarray]:
     """The rotation of every repository view, placed with the object point `centre` (3,) on
-    the photo's keypoint map (pose_search.place_on_mask): pose candidates that need no
-    matches; the views shared among `threads` threads."""
-    def placed(view: np.ndarray) -> np.ndarray | None:
-        return place_on_mask(repo.outline_vertices, repo.outline_faces, view[:3, :3], centre,
-                             features.K_crop, features.input_size, features.prob_map,
-                             10.0 * repo.size, repo.outline_winding)
+    the photo's keypoint map (pose_search.place_views_on_mask): pose candidates that need no
+    matches; the views shared among `threads` threads, a compiled call each."""
+    def placed(views: np.ndarray) -> list:
+        return place_views_on_mask(repo.outline_vertices, repo.outline_faces,
+                                   repo.view_cam_from_obj[views, :3, :3], centre,
+                                   features.K_crop, features.input_size, features.prob_map,
+                                   10.0 * repo.size, repo.outline_winding)
 
-    poses = in_threads(placed, list(repo.view_cam_from_obj), threads)
+    shares = np.array_split(np.arange(len(repo.view_cam_from_obj)), max(1, threads))
+    poses = [pose for share in in_threads(placed, shares, threads) for pose in share]
     return [pose for pose in poses if pose is not None]
 
 
