@@ -50,7 +50,8 @@ def look_along(direction: np.ndarray) -> np.ndarray:
 def rotation_onto(ray: np.ndarray) -> np.ndarray:
     """(3, 3) the smallest rotation that takes the optical axis (0, 0, 1) onto `ray` (3,)."""
     r = ray / np.linalg.norm(ray)
-    axis = np.cross([0.0, 0.0, 1.0], r)
+    # (0, 0, 1) x r, written out: np.cross costs ten times a template's other arithmetic.
+    axis = np.array([-r[1], r[0], 0.0])
     length = np.linalg.norm(axis)
     if length < 1e-12:
         return np.eye(3)
