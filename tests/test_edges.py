@@ -162,6 +162,9 @@ def test_chance_agreement_is_0_without_edges_and_2_over_pi_on_them():
     everywhere = EdgeField(np.zeros((32, 32), np.float32), np.zeros((32, 32, 2)),
                            np.zeros((32, 32, 2)))
     assert np.allclose(chance_agreement(everywhere, 2.0), 2 / np.pi)
+    # Kept by the field per tau: each scorer of a photo asks for it again.
+    assert chance_agreement(everywhere, 2.0) is chance_agreement(everywhere, 2.0)
+    assert not np.array_equal(chance_agreement(blank, 2.0), chance_agreement(everywhere, 2.0))
 
 
 def test_log_likelihood_ratio_rewards_weak_creases_that_show():

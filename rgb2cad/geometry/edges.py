@@ -94,6 +94,7 @@ class EdgeField:
     gradient: np.ndarray  # (H, W, 2) unit (gx, gy) of the nearest edge pixel
     nearest: np.ndarray  # (H, W, 2) (u, v) of the nearest edge pixel
     _closeness: dict = field(default_factory=dict, compare=False, repr=False)
+    _chance: dict = field(default_factory=dict, compare=False, repr=False)
 
     def closeness(self, tau_px: float) -> np.ndarray:
         """(H, W) exp(-d^2 / 2 tau^2) of each pixel's distance d to the nearest edge, kept
@@ -102,6 +103,16 @@ class EdgeField:
             self._closeness[tau_px] = np.exp(
                 -0.5 * (self.distance.astype(np.float64) / tau_px) ** 2)
         return self._closeness[tau_px]
+
+    def chance(self, tau_px: float, window_px: int = 15) -> np.ndarray:
+        """(H, W) float32 geometry.edges.chance_agreement's map, kept per tau and window:
+        each of a photo's scorers asks for it."""
+        key = (tau_px, window_px)
+        if key not in self._chance:
+            near = np.exp(-0.5 * (np.minimum(self.distance, 1e3) / tau_px) ** 2)
+            self._chance[key] = (cv2.blur(near.astype(np.float32), (window_px, window_px))
+                                 * (2.0 / np.pi))
+        return self._chance[key]
 
 
 def photo_edge_field(rgb: np.ndarray, low: float = 30.0, high: float = 90.0,
@@ -200,9 +211,8 @@ def edge_agreement(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_o
 def chance_agreement(field: EdgeField, tau_px: float, window_px: int = 15) -> np.ndarray:
     """(H, W) the agreement (edge_agreement's, per point) that an edge point of random
     direction would find at each pixel: the mean of exp(-d^2 / 2 tau^2) over a window_px
-    square around it, times 2 / pi (the mean |cos| of a random angle)."""
-    near = np.exp(-0.5 * (np.minimum(field.distance, 1e3) / tau_px) ** 2).astype(np.float32)
-    return cv2.blur(near, (window_px, window_px)) * (2.0 / np.pi)
+    square around it, times 2 / pi (the mean |cos| of a random angle); EdgeField.chance."""
+    return field.chance(float(tau_px), int(window_px))
 
 
 def edge_log_likelihood_ratio(agree: np.ndarray, chance: np.ndarray, contour: np.ndarray,

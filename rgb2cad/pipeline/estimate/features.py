@@ -145,7 +145,8 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     return PhotoFeatures(uv, desc, prob[top].cpu().numpy(), global_desc,
                          stride / crop_from_image[0, 0], time.perf_counter() - start,
                          out["prob"][0].cpu().numpy(), crop_from_image @ K, config.size,
-                         out["desc"][0].permute(1, 2, 0).cpu().numpy(),
+                         # (h, w, D) in memory order: the fits read it as (h * w, D).
+                         out["desc"][0].permute(1, 2, 0).contiguous().cpu().numpy(),
                          crop=None if is_depth else crop, box=_box_in_crop(bbox, crop_from_image),
                          edge_canny=config.edges.canny)
 

@@ -212,6 +212,9 @@ def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
     """The edge search's score of a pose (4, 4) -> float in [0, 1]: the agreement of the
     model's `edges` with the photo's (EdgeConfig.score) at tolerance tau_px, times
     pose_fit ** EdgeConfig.fit_power, times region_fit on a colour photo."""
+    drawn = features.prob_map is not None and len(repo.outline_faces) > 0
+    if config.edges.score != "mean" and drawn and region_applies(features, repo, config):
+        return _compiled_edge_scorer(features, repo, edges, config, tau_px)
     tolerance = hidden_edge_depth(repo)
     if config.edges.score == "mean":
         def agreement(pose):
@@ -226,9 +229,6 @@ def edge_scorer(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                                 tolerance, tau_px, chance, norm, *config.edges.show)
             return 0.5 * (1.0 + np.tanh(0.5 * llr))  # the logistic, without overflow
     power = config.edges.fit_power
-    drawn = features.prob_map is not None and len(repo.outline_faces) > 0
-    if config.edges.score != "mean" and drawn and region_applies(features, repo, config):
-        return _compiled_edge_scorer(features, repo, edges, config, tau_px)
 
     def score(pose):
         # One silhouette serves the fit's cells and the region's rim.

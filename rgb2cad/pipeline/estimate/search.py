@@ -127,16 +127,24 @@ def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
     return distinct_candidates(found, settings.candidates)
 
 
+def edge_scorers(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
+                 config: EstimateConfig) -> tuple[Callable, Callable]:
+    """The edge search's (broad, sharp) edge_scorer at EdgeConfig.tau_px: what they gather
+    (the edge field's closeness and chance maps, the kernels' arguments) does not depend on
+    the candidates, so it can be made while they are found."""
+    return tuple(edge_scorer(features, repo, edges, config, tau) for tau in config.edges.tau_px)
+
+
 def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
                 candidates: list[Candidate], centre: np.ndarray, config: EstimateConfig,
-                templated: list[Candidate] = ()) -> list[Candidate]:
+                templated: list[Candidate] = (),
+                scorers: tuple[Callable, Callable] | None = None) -> list[Candidate]:
     """The edge stage of the pose search (EdgeConfig): candidates (best first) and the
     `templated` candidates searched again for edge_scorer's score (the agreement with the
     model's `edges`, the fit and the region agreement); returns the refined ones, their fit
-    the sharp stage's score."""
+    the sharp stage's score. scorers: edge_scorers' where they are made already."""
     settings = config.edges
-    broad = edge_scorer(features, repo, edges, config, settings.tau_px[0])
-    sharp = edge_scorer(features, repo, edges, config, settings.tau_px[1])
+    broad, sharp = scorers or edge_scorers(features, repo, edges, config)
     threads = search_threads(config)
     if config.region.rank_starts:
         candidates = ranked(candidates, lambda c: region_fit(features, repo, c.cam_from_obj,

@@ -18,6 +18,7 @@ from rgb2cad.pipeline.estimate.result import ObjectPose
 from rgb2cad.pipeline.estimate.scoring import fit_scorer, pose_fit
 from rgb2cad.pipeline.estimate.search import (
     Candidate,
+    edge_scorers,
     edge_search,
     in_background,
     in_threads,
@@ -90,10 +91,12 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
     if edge_stage:
         edges = outlines.edges(full_outline, config.edges.faces, config.verify.fit_faces,
                                config.edges.crease_deg)
-        # The templates need neither the PnPs nor the fit's search: matched meanwhile, they
-        # fill what the cores leave idle there (a stage's last search, the Python between).
+        # The templates and the edge scorers need neither the PnPs nor the fit's search: made
+        # meanwhile, they fill what the cores leave idle there (a stage's last search, the
+        # Python between).
         templated = in_background(lambda: template_candidates(
             features, full_outline, repo, config, outlines), threads)
+        scorers = in_background(lambda: edge_scorers(features, repo, edges, config), threads)
     if solved is not None and repo.object_id in solved:
         candidates, reasons = (list(found) for found in solved[repo.object_id])
     else:
@@ -124,7 +127,7 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
     if edge_stage:
         candidates.sort(key=key, reverse=True)
         candidates = edge_search(features, repo, edges, candidates, centre, config,
-                                 templated.result())
+                                 templated.result(), scorers.result())
     if not candidates:
         return ObjectPose(repo.object_id, False, np.eye(4), 0,
                           int(len(hypotheses[0][0])) if hypotheses else 0,
