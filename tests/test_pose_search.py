@@ -139,27 +139,6 @@ def test_placing_many_views_at_once_gives_each_the_pose_numpy_would_bit_for_bit(
                                -10.0) == [None, None]
 
 
-def test_work_in_background_runs_beside_the_caller_only_with_threads_to_spare():
-    import threading
-
-    from rgb2cad.pipeline.estimate.search import in_background
-
-    caller = threading.get_ident()
-    ran_in, release = [], threading.Event()
-
-    def work():
-        ran_in.append(threading.get_ident())
-        release.wait(5.0)  # with 2 threads the caller goes on meanwhile
-        return 42
-
-    later = in_background(work, 2)
-    release.set()
-    assert later.result(timeout=5.0) == 42 and ran_in[0] != caller
-    release.clear()
-    now = in_background(lambda: (ran_in.append(threading.get_ident()), 7)[1], 1)
-    assert now.done() and now.result() == 7 and ran_in[-1] == caller
-
-
 def test_distinct_candidates_skip_near_copies_and_keep_the_order():
     from rgb2cad.pipeline.estimate.search import Candidate, distinct_candidates
 

@@ -14,6 +14,7 @@ on the photo's edges (the agreement of geometry.edges). No training is needed.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -132,8 +133,9 @@ class TemplateMatch:
 
 def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
                     box: tuple[float, float, float, float], rolls: int = 36,
-                    tau_px: float = 4.0, count: int = 8,
-                    threads: int = 1) -> list[TemplateMatch]:
+                    tau_px: float = 4.0, count: int = 8, threads: int = 1,
+                    map_shares: Callable[[Callable, list], list] | None = None
+                    ) -> list[TemplateMatch]:
     """The `count` best templates (each view at `rolls` turns about the optical axis) on a
     photo's edges (geometry.edges.EdgeField, intrinsics K (3, 3)), each scaled and moved so
     that the box of its points fills the photo's object `box` (x0, y0, x1, y1, px) along
@@ -142,7 +144,8 @@ def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
     gradient, averaged over the template's points. At most one match per view (its best
     roll, by a compiled loop, template_kernels.best_templates, which stops summing a roll that
     can no longer be among the `count` best and holds no lock: `threads` threads score a
-    share of the views each)."""
+    share of the views each, by map_shares(function, shares) where given (a caller's
+    threads), else a pool of their own)."""
     angles = roll_angles(rolls)
     closeness = field.closeness(float(tau_px))
     extremes = templates.extremes(rolls)
@@ -156,6 +159,8 @@ def match_templates(field, templates: EdgeTemplates, K: np.ndarray,
 
     if len(shares) == 1:
         parts = [scored(shares[0])]
+    elif map_shares is not None:
+        parts = map_shares(scored, shares)
     else:
         with ThreadPoolExecutor(len(shares)) as pool:
             parts = list(pool.map(scored, shares))

@@ -24,23 +24,27 @@ from rgb2cad.pipeline.estimate.matching import match_object
 from rgb2cad.pipeline.estimate.outline import OutlineCache
 from rgb2cad.pipeline.estimate.result import PoseResult
 from rgb2cad.pipeline.estimate.scoring import presence
-from rgb2cad.pipeline.estimate.search import in_threads, search_threads
 from rgb2cad.pipeline.estimate.shortlist import CatalogueIndex, catalogue_index
 from rgb2cad.pipeline.estimate.solve import solve_object
+from rgb2cad.pipeline.estimate.workers import Workers, workers_for
 
 
 def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                    repos: dict[str, ObjectRepository], bbox: Box | None = None,
                    config: EstimateConfig = EstimateConfig(),
                    outlines: OutlineCache | None = None,
-                   index: CatalogueIndex | None = None) -> PoseResult:
+                   index: CatalogueIndex | None = None,
+                   workers: Workers | None = None) -> PoseResult:
     """Pose of the best-matching object of `repos` in one photo (H, W, 3) uint8 (or depth
     map (H, W), see photo_features) with intrinsics K (3, 3). Without a bbox a colour
     photo's object is located first (LocateConfig). `outlines` keeps what is derived from
     the repositories' meshes between calls (an Estimator passes its own); `index`
-    shortlists the objects of a large catalogue that are matched (shortlist). Estimator.estimate
-    also holds numpy's BLAS to one thread around it, which a direct caller may want too."""
+    shortlists the objects of a large catalogue that are matched (shortlist); `workers` share
+    its stages' work (an Estimator passes its own; workers_for(config) for None).
+    Estimator.estimate also holds numpy's BLAS to one thread around it, which a direct caller
+    may want too."""
     outlines = outlines or OutlineCache()
+    workers = workers or workers_for(config)
     features = photo_features(model, image, K, bbox, config)
     located = None
     if bbox is None and config.locate.enabled and image.ndim == 3:
@@ -57,13 +61,13 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                       if oid in repos}
     # The objects in threads: numpy's BLAS, on one thread in an estimate (Estimator), would
     # match a catalogue's objects one core at a time.
-    matched = in_threads(lambda repo: match_object(features, repo, config.matching),
-                         list(candidates.values()), search_threads(config))
+    matched = workers.map(lambda repo: match_object(features, repo, config.matching),
+                          list(candidates.values()))
     matching = time.perf_counter() - t0
     matched.sort(key=lambda m: m.score, reverse=True)
     # PnP for the best-matching few only: a catalogue of 100 costs 100 matchings, not 100 PnPs.
     results = _solve_candidates(features, matched[:config.matching.pnp_candidates], K, config,
-                                outlines)
+                                outlines, workers)
     best = results[0]
     ok, reason = best.ok, best.reason
     evidence = None
@@ -88,24 +92,27 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
 
 
 def _solve_candidates(features: PhotoFeatures, matched: list, K: np.ndarray,
-                      config: EstimateConfig, outlines: OutlineCache) -> list:
+                      config: EstimateConfig, outlines: OutlineCache,
+                      workers: Workers | None = None) -> list:
     """The candidate objects' poses (ObjectPose), best first. With several candidates and
     the search on, each is first solved without the search (PnP and the fit), and only
     those within CatalogueConfig.search_doubt of the best such fit are searched: the search
     costs a hundred times the rest. The searched rank before the others."""
+    workers = workers or workers_for(config)
     doubt = config.catalogue.search_doubt
     if (len(matched) < 2 or config.search.candidates <= 0 or not config.verify.enabled
             or doubt <= 0):
-        results = [solve_object(features, m, K, config, outlines) for m in matched]
+        results = [solve_object(features, m, K, config, outlines, workers=workers)
+                   for m in matched]
         return sorted(results, key=lambda r: (r.ok, r.score), reverse=True)
     solved: dict = {}  # the PnP candidates of the cheap solve, which the search reuses
-    cheap = [solve_object(features, m, K, config.replace(search__candidates=0), outlines, solved)
-             for m in matched]
+    cheap = [solve_object(features, m, K, config.replace(search__candidates=0), outlines, solved,
+                          workers) for m in matched]
     top = max((r.score for r in cheap if r.ok), default=None)
     searched, rest = [], []
     for m, r in zip(matched, cheap, strict=True):
         if top is not None and r.ok and r.score >= doubt * top:
-            searched.append(solve_object(features, m, K, config, outlines, solved))
+            searched.append(solve_object(features, m, K, config, outlines, solved, workers))
             searched[-1].seconds_pnp += r.seconds_pnp
         else:
             rest.append(r)
@@ -136,6 +143,7 @@ class Estimator:
         self.model, self.repos, self.config = model, repos, config
         self.outlines = OutlineCache()
         self.index = index
+        self.workers = workers_for(config)  # started once: a photo has a dozen parallel stages
         # numpy's BLAS (OpenBLAS) spins its idle threads for some 0.1 s after each threaded
         # call (a matching's similarities), taking a core from the searches: an estimate
         # keeps BLAS on one thread and parallelises its own work (SearchConfig.threads).
@@ -181,4 +189,4 @@ class Estimator:
                                 f"{', '.join(sorted(self.repos)[:10])}")
         with self._blas.limit(limits=1):
             return estimate_image(self.model, image, np.asarray(K, dtype=np.float64), repos,
-                                  bbox, self.config, self.outlines, self.index)
+                                  bbox, self.config, self.outlines, self.index, self.workers)

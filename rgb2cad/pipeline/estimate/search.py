@@ -3,12 +3,10 @@ templates, refined for the fit, then for the edges and the region (scoring)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.edge_templates import match_templates, template_pose
@@ -19,6 +17,7 @@ from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
 from rgb2cad.pipeline.estimate.outline import OutlineCache
 from rgb2cad.pipeline.estimate.scoring import edge_scorer, hidden_edge_depth, region_fit
+from rgb2cad.pipeline.estimate.workers import Workers, workers_for
 
 
 @dataclass
@@ -29,34 +28,6 @@ class Candidate:
     fit: float
     q: np.ndarray | None = None  # (M,) the PnP's query indices; None for searched poses
     inliers: np.ndarray | None = None  # (I,) indices into q
-
-
-def search_threads(config: EstimateConfig) -> int:
-    """The threads of the searches: SearchConfig.threads, 0 meaning torch's."""
-    return config.search.threads or torch.get_num_threads()
-
-
-def in_threads(function: Callable, items: Sequence, threads: int) -> list:
-    """[function(x) for x in items], shared among up to `threads` threads (in order)."""
-    if threads <= 1 or len(items) <= 1:
-        return [function(x) for x in items]
-    with ThreadPoolExecutor(min(threads, len(items))) as pool:
-        return list(pool.map(function, items))
-
-
-def in_background(function: Callable[[], object], threads: int) -> Future:
-    """function() begun in a thread of its own where there are threads to spare (threads >
-    1), so that its result (Future.result()) is ready when asked after other work; computed
-    at once otherwise."""
-    if threads <= 1:
-        done = Future()
-        done.set_result(function())
-        return done
-    pool = ThreadPoolExecutor(1)
-    try:
-        return pool.submit(function)
-    finally:
-        pool.shutdown(wait=False)  # the thread ends with its one task
 
 
 def distinct_candidates(candidates: list[Candidate], count: int,
@@ -79,38 +50,42 @@ def distinct_candidates(candidates: list[Candidate], count: int,
 
 
 def ranked(candidates: list[Candidate], factor: Callable[[Candidate], float],
-           threads: int = 1) -> list[Candidate]:
+           workers: Workers | None = None) -> list[Candidate]:
     """The candidates with their fit times factor(candidate), best first (ties in their
-    order), the factors evaluated in `threads` threads."""
-    factors = in_threads(factor, candidates, threads)
+    order), the factors evaluated by the workers (one thread for None)."""
+    factors = (workers or Workers(1)).map(factor, candidates)
     out = [Candidate(c.cam_from_obj, c.fit * f, c.q, c.inliers)
            for c, f in zip(candidates, factors, strict=True)]
     return sorted(out, key=lambda c: c.fit, reverse=True)
 
 
-def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository,
-                      centre: np.ndarray, threads: int = 1) -> list[np.ndarray]:
+def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository, centre: np.ndarray,
+                      workers: Workers | None = None) -> list[np.ndarray]:
     """The rotation of every repository view, placed with the object point `centre` (3,) on
     the photo's keypoint map (pose_search.place_views_on_mask): pose candidates that need no
-    matches; the views shared among `threads` threads, a compiled call each."""
+    matches; the views shared among the workers' threads (one for None), a compiled call
+    each."""
+    workers = workers or Workers(1)
     def placed(views: np.ndarray) -> list:
         return place_views_on_mask(repo.outline_vertices, repo.outline_faces,
                                    repo.view_cam_from_obj[views, :3, :3], centre,
                                    features.K_crop, features.input_size, features.prob_map,
                                    10.0 * repo.size, repo.outline_winding)
 
-    shares = np.array_split(np.arange(len(repo.view_cam_from_obj)), max(1, threads))
-    poses = [pose for share in in_threads(placed, shares, threads) for pose in share]
+    shares = np.array_split(np.arange(len(repo.view_cam_from_obj)), workers.threads)
+    poses = [pose for share in workers.map(placed, shares) for pose in share]
     return [pose for pose in poses if pose is not None]
 
 
 def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
                         fit_repo: ObjectRepository, config: EstimateConfig,
-                        outlines: OutlineCache) -> list[Candidate]:
+                        outlines: OutlineCache, workers: Workers | None = None) -> list[Candidate]:
     """The TemplateConfig.candidates best distinct edge templates on the photo as
     candidates, best first, their fit the template's score (with RegionConfig.rank_templates,
     times rank_fit on fit_repo, the repository with its outline coarsened for fits); none
-    without a box or an edge field."""
+    without a box or an edge field. The workers (workers_for(config) for None) share the
+    views and the ranking."""
+    workers = workers or workers_for(config)
     settings = config.templates
     if settings.candidates <= 0 or features.box is None or features.edge_field is None:
         return []
@@ -119,11 +94,11 @@ def template_candidates(features: PhotoFeatures, repo: ObjectRepository,
     # Neighbouring views match alike: take more, and keep the distinct ones.
     found = match_templates(features.edge_field, templates, features.K_crop, features.box,
                             settings.rolls, config.edges.tau_px[0], 4 * settings.candidates,
-                            search_threads(config))
+                            workers.threads, workers.map)
     found = [Candidate(template_pose(templates, m, features.K_crop), m.score) for m in found]
     if config.region.rank_templates:
         found = ranked(found, lambda c: region_fit(features, fit_repo, c.cam_from_obj, config),
-                       search_threads(config))
+                       workers)
     return distinct_candidates(found, settings.candidates)
 
 
@@ -138,17 +113,19 @@ def edge_scorers(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdg
 def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdges,
                 candidates: list[Candidate], centre: np.ndarray, config: EstimateConfig,
                 templated: list[Candidate] = (),
-                scorers: tuple[Callable, Callable] | None = None) -> list[Candidate]:
+                scorers: tuple[Callable, Callable] | None = None,
+                workers: Workers | None = None) -> list[Candidate]:
     """The edge stage of the pose search (EdgeConfig): candidates (best first) and the
     `templated` candidates searched again for edge_scorer's score (the agreement with the
     model's `edges`, the fit and the region agreement); returns the refined ones, their fit
-    the sharp stage's score. scorers: edge_scorers' where they are made already."""
+    the sharp stage's score. scorers: edge_scorers' where they are made already; the
+    searches shared by the workers (workers_for(config) for None)."""
     settings = config.edges
     broad, sharp = scorers or edge_scorers(features, repo, edges, config)
-    threads = search_threads(config)
+    workers = workers or workers_for(config)
     if config.region.rank_starts:
         candidates = ranked(candidates, lambda c: region_fit(features, repo, c.cam_from_obj,
-                                                             config), threads)
+                                                             config), workers)
     pool = distinct_candidates(candidates, settings.candidates)
     pool = distinct_candidates(pool + list(templated), len(pool) + len(templated))
 
@@ -164,17 +141,16 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                                       angle=np.radians(5.0), shift=0.01)
         return Candidate(pose, score)
 
-    starts = in_threads(aligned, [c.cam_from_obj for c in pool], threads)
+    starts = workers.map(aligned, [c.cam_from_obj for c in pool])
     if settings.starts > 0:
         starts = sorted(starts, key=lambda pose_score: pose_score[1],
                         reverse=True)[:settings.starts]
     starts = within_share(starts, settings.start_share)
-    found = in_threads(lambda pose_score: local_search(
+    found = workers.map(lambda pose_score: local_search(
         broad, pose_score[0], centre, settings.evaluations, start_score=pose_score[1])[:2],
-        starts, threads)
+        starts)
     found.sort(key=lambda pose_score: pose_score[1], reverse=True)
-    return in_threads(refined, within_share(found[:settings.keep], settings.refine_share),
-                      threads)
+    return workers.map(refined, within_share(found[:settings.keep], settings.refine_share))
 
 
 def within_share(poses_scores: list[tuple[np.ndarray, float]],

@@ -20,12 +20,10 @@ from rgb2cad.pipeline.estimate.search import (
     Candidate,
     edge_scorers,
     edge_search,
-    in_background,
-    in_threads,
     placed_view_poses,
-    search_threads,
     template_candidates,
 )
+from rgb2cad.pipeline.estimate.workers import Workers, workers_for
 
 Hypothesis = tuple[np.ndarray, np.ndarray]  # (query indices (M,), repository indices (M,))
 
@@ -45,10 +43,11 @@ def _reprojection_inliers(features: PhotoFeatures, repo: ObjectRepository,
 
 
 def _pnp_candidates(features: PhotoFeatures, repo: ObjectRepository,
-                    hypotheses: list[Hypothesis], K: np.ndarray,
-                    config: EstimateConfig) -> tuple[list[Candidate], list[str]]:
+                    hypotheses: list[Hypothesis], K: np.ndarray, config: EstimateConfig,
+                    workers: Workers) -> tuple[list[Candidate], list[str]]:
     """RANSAC + PnP on each hypothesis (the first with `iterations`, the others with
-    `hypothesis_iterations`): the poses found, with their fit, and why the others failed."""
+    `hypothesis_iterations`), shared by the workers: the poses found, with their fit, and
+    why the others failed."""
     matching = config.matching
 
     def solved(k: int):
@@ -64,43 +63,44 @@ def _pnp_candidates(features: PhotoFeatures, repo: ObjectRepository,
         return Candidate(result.cam_from_obj, fit, q, result.inliers)
 
     # USAC's seed is fixed, so the threads find what one would (OpenCV holds no lock).
-    outcomes = in_threads(solved, range(len(hypotheses)), search_threads(config))
+    outcomes = workers.map(solved, range(len(hypotheses)))
     return ([o for o in outcomes if isinstance(o, Candidate)],
             [o for o in outcomes if isinstance(o, str)])
 
 
 def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
                      hypotheses: list[Hypothesis], K: np.ndarray, config: EstimateConfig,
-                     outlines: OutlineCache | None = None,
-                     solved: dict | None = None) -> ObjectPose:
+                     outlines: OutlineCache | None = None, solved: dict | None = None,
+                     workers: Workers | None = None) -> ObjectPose:
     """RANSAC + PnP on each (query, repository) hypothesis; with verify, the pose search
     (SearchConfig) adds its candidates, and on a colour photo the edge search (with the edge
     templates' candidates) replaces them by its refined ones. The winner: with verify the
     best fit (pose_fit, or the edge search's score after it), else the most inliers; ties go
     to the most inliers. A searched pose's inliers are those of all hypotheses' matches that
     it reprojects within the RANSAC threshold. `solved` keeps the PnP candidates per object
-    id between a catalogue's cheap solve and its search (the same hypotheses and settings)."""
+    id between a catalogue's cheap solve and its search (the same hypotheses and settings).
+    The workers (workers_for(config) for None) share the stages' work."""
     outlines = outlines or OutlineCache()
+    workers = workers or workers_for(config)
     full_outline = repo
     repo = outlines.fit_repository(repo, config.verify.fit_faces)
     verify = config.verify.enabled
     searching = (verify and config.search.candidates > 0
                  and features.prob_map is not None and len(repo.outline_faces) > 0)
     edge_stage = searching and config.edges.candidates > 0 and features.crop is not None
-    threads = search_threads(config)
     if edge_stage:
         edges = outlines.edges(full_outline, config.edges.faces, config.verify.fit_faces,
                                config.edges.crease_deg)
         # The templates and the edge scorers need neither the PnPs nor the fit's search: made
         # meanwhile, they fill what the cores leave idle there (a stage's last search, the
         # Python between).
-        templated = in_background(lambda: template_candidates(
-            features, full_outline, repo, config, outlines), threads)
-        scorers = in_background(lambda: edge_scorers(features, repo, edges, config), threads)
+        templated = workers.background(lambda: template_candidates(
+            features, full_outline, repo, config, outlines, workers))
+        scorers = workers.background(lambda: edge_scorers(features, repo, edges, config))
     if solved is not None and repo.object_id in solved:
         candidates, reasons = (list(found) for found in solved[repo.object_id])
     else:
-        candidates, reasons = _pnp_candidates(features, repo, hypotheses, K, config)
+        candidates, reasons = _pnp_candidates(features, repo, hypotheses, K, config, workers)
         if solved is not None:
             solved[repo.object_id] = (list(candidates), list(reasons))
     centre = outline_centre(repo)
@@ -110,9 +110,9 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
         return (c.fit, count) if verify else (count,)
 
     if searching:
-        placed = placed_view_poses(features, repo, centre, threads)
+        placed = placed_view_poses(features, repo, centre, workers)
         candidates += [Candidate(p, fit) for p, fit in zip(
-            placed, in_threads(lambda p: pose_fit(features, repo, p), placed, threads),
+            placed, workers.map(lambda p: pose_fit(features, repo, p), placed),
             strict=True)]
         candidates.sort(key=key, reverse=True)
 
@@ -123,11 +123,11 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
                                           config.search.evaluations)
             return Candidate(pose, value)
 
-        candidates += in_threads(searched, candidates[:config.search.candidates], threads)
+        candidates += workers.map(searched, candidates[:config.search.candidates])
     if edge_stage:
         candidates.sort(key=key, reverse=True)
         candidates = edge_search(features, repo, edges, candidates, centre, config,
-                                 templated.result(), scorers.result())
+                                 templated.result(), scorers.result(), workers)
     if not candidates:
         return ObjectPose(repo.object_id, False, np.eye(4), 0,
                           int(len(hypotheses[0][0])) if hypotheses else 0,
@@ -145,14 +145,15 @@ def solve_hypotheses(features: PhotoFeatures, repo: ObjectRepository,
 
 def solve_object(features: PhotoFeatures, matched: Matches, K: np.ndarray,
                  config: EstimateConfig, outlines: OutlineCache,
-                 solved: dict | None = None) -> ObjectPose:
+                 solved: dict | None = None, workers: Workers | None = None) -> ObjectPose:
     """Pose of one object: its voted views' matches and its view hypotheses solved and
-    verified (solve_hypotheses, `solved` as its), with the stage timings."""
+    verified (solve_hypotheses, `solved` and `workers` as its), with the stage timings."""
     t0 = time.perf_counter()
     hypotheses = [(matched.q, matched.r),
                   *view_hypotheses(features, matched, config.matching)]
     t1 = time.perf_counter()
-    out = solve_hypotheses(features, matched.repo, hypotheses, K, config, outlines, solved)
+    out = solve_hypotheses(features, matched.repo, hypotheses, K, config, outlines, solved,
+                           workers)
     out.seconds_matching = matched.seconds + t1 - t0
     out.seconds_pnp = time.perf_counter() - t1
     return out
