@@ -83,14 +83,22 @@ def test_local_search_stops_at_its_budget():
     assert len(calls) == 7
 
 
-def test_placement_on_the_silhouette_of_the_true_pose_finds_its_translation():
-    mesh = builtin_mesh("chair")
+def _seen(name: str, shift: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+    """A built-in mesh (vertices, faces), its box centre, K of a 256 px image, a pose of it
+    (shifted in the camera) and its silhouette's cells on a 16 x 16 grid."""
+    mesh = builtin_mesh(name)
     vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
     K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
     true_pose = look_at_pose(centre, 3.0, 0.5, 0.3, 0.0, "z")
-    true_pose[:3, 3] += [0.2, -0.1, 0.0]  # off the optical axis
-    mask = silhouette_cells(vertices, faces, K, true_pose, 256, 16)
+    true_pose[:3, 3] += shift
+    return vertices, faces, centre, K, true_pose, silhouette_cells(vertices, faces, K,
+                                                                   true_pose, 256, 16)
+
+
+def test_placement_on_the_silhouette_of_the_true_pose_finds_its_translation():
+    # Off the optical axis.
+    vertices, faces, centre, K, true_pose, mask = _seen("chair", (0.2, -0.1, 0.0))
     pose = place_on_mask(vertices, faces, true_pose[:3, :3], centre, K, 256, mask, 10.0)
     np.testing.assert_allclose(pose[:3, :3], true_pose[:3, :3])
     # Centroid and area on a 16 x 16 grid: a few per cent of the distance.
@@ -119,12 +127,7 @@ def _placed_by_numpy(vertices, faces, rotation, centre, K, size, mask, reference
 
 
 def test_placing_many_views_at_once_gives_each_the_pose_numpy_would_bit_for_bit():
-    mesh = builtin_mesh("mug")
-    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
-    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
-    true_pose = look_at_pose(centre, 3.0, 0.5, 0.3, 0.0, "z")
-    mask = silhouette_cells(vertices, faces, K, true_pose, 256, 16)
+    vertices, faces, centre, K, _, mask = _seen("mug")
     rotations = np.stack([look_at_pose(centre, 3.0, a, e, 0.2, "z")[:3, :3]
                           for a in (0.0, 1.0, 2.5) for e in (-0.4, 0.6)])
     placed = place_views_on_mask(vertices, faces, rotations, centre, K, 256, mask, 10.0)
