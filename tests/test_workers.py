@@ -79,3 +79,23 @@ def test_work_in_background_runs_beside_the_caller_only_with_threads_to_spare():
     release.clear()
     now = Workers(1).background(lambda: (ran_in.append(threading.get_ident()), 7)[1])
     assert now.done() and now.result() == 7 and ran_in[-1] == caller
+
+
+def test_a_forked_child_starts_threads_of_its_own():
+    import multiprocessing
+
+    workers = Workers(2)
+    assert workers.background(lambda: 1).result(timeout=5.0) == 1  # the parent's pools run
+    assert workers.map(lambda x: x + 1, range(4)) == [1, 2, 3, 4]
+
+    def child(queue):
+        queue.put((workers.background(lambda: 2).result(timeout=5.0),
+                   workers.map(lambda x: x * 2, range(4))))
+
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+    process = context.Process(target=child, args=(queue,))
+    process.start()
+    assert queue.get(timeout=20.0) == (2, [0, 2, 4, 6])
+    process.join(10.0)
+    workers.close()

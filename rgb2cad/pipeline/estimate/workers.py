@@ -6,6 +6,7 @@ than some stages' work."""
 from __future__ import annotations
 
 import itertools
+import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 
@@ -33,6 +34,14 @@ class Workers:
         self.threads = max(1, int(threads))
         self._helpers: ThreadPoolExecutor | None = None
         self._background: ThreadPoolExecutor | None = None
+        self._pid = os.getpid()
+
+    def _forked(self) -> None:
+        """Forgets pools started before a fork: a child process inherits them without their
+        threads, and their work would never run."""
+        if self._pid != os.getpid():
+            self._helpers = self._background = None
+            self._pid = os.getpid()
 
     def map(self, function: Callable, items: Sequence) -> list:
         """[function(x) for x in items], in order, shared among the caller and the helpers:
@@ -42,6 +51,7 @@ class Workers:
         items = list(items)
         if self.threads <= 1 or len(items) <= 1:
             return [function(x) for x in items]
+        self._forked()
         if self._helpers is None:
             self._helpers = ThreadPoolExecutor(self.threads - 1,
                                                thread_name_prefix="rgb2cad-worker")
@@ -72,6 +82,7 @@ class Workers:
             done = Future()
             done.set_result(function())
             return done
+        self._forked()
         if self._background is None:
             self._background = ThreadPoolExecutor(2, thread_name_prefix="rgb2cad-background")
         return self._background.submit(function)
