@@ -70,7 +70,7 @@ def test_leave_one_out_puts_pure_noise_at_chance_and_keeps_a_real_split():
 def _opencv_region(bins: np.ndarray, mask: np.ndarray, band_px: int, own: bool) -> float:
     """region_agreement's score with its bands from OpenCV's erosion (outside the window
     counting empty) and dilation, in the window band_px + 1 beyond the silhouette's box."""
-    from rgb2cad.geometry.region_kernels import split_agreement
+    from rgb2cad.geometry.region_kernels import band_agreement
 
     ys, xs = np.nonzero(mask)
     if len(ys) < 10:
@@ -84,8 +84,8 @@ def _opencv_region(bins: np.ndarray, mask: np.ndarray, band_px: int, own: bool) 
     inner = inside & ~cv2.erode(m, kernel, borderType=cv2.BORDER_CONSTANT,
                                 borderValue=0).astype(bool)
     outer = cv2.dilate(m, kernel).astype(bool) & ~inside
-    return float(split_agreement(np.ascontiguousarray(bins[y0:y1, x0:x1]), inner, outer,
-                                 16 ** 3, float(own)))
+    return float(band_agreement(np.ascontiguousarray(bins[y0:y1, x0:x1]), inner,
+                                inner | outer, 16 ** 3, float(own)))
 
 
 def test_the_compiled_rim_matches_opencvs_morphology_at_every_band_and_border():

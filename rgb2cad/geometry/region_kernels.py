@@ -25,21 +25,14 @@ def mask_box(mask: np.ndarray) -> tuple[int, int, int, int, int]:
 
 
 @njit(cache=True, nogil=True)
-def split_agreement(bins: np.ndarray, inner: np.ndarray, outer: np.ndarray, n_bins: int,
-                    own: float) -> float:
-    """geometry.region.region_agreement's score of the colour bins (H, W) of the pixels just
-    inside (inner (H, W) bool) and just outside (outer) a silhouette; 0 where either side
-    has fewer than 10 pixels. own: 1 leaves each pixel out of its own histogram, 0 not."""
-    return band_agreement(bins, inner, inner | outer, n_bins, own)
-
-
-@njit(cache=True, nogil=True)
 def band_agreement(bins: np.ndarray, inside: np.ndarray, band: np.ndarray, n_bins: int,
                    own: float) -> float:
-    """split_agreement of the pixels of a rim, band (H, W) bool, those of inside (H, W) bool
-    just inside the silhouette and the others just outside, of colour bins (H, W). The rim's
-    pixels are listed first, in raster order, and the histograms and posteriors run over the
-    list, not the window twice over: the rim is a fraction of it."""
+    """geometry.region.region_agreement's score of the colour bins (H, W) of a rim's pixels,
+    band (H, W) bool: those of inside (H, W) bool lie just inside the silhouette, the others
+    just outside; 0 where either side has fewer than 10 pixels. own: 1 leaves each pixel out
+    of its own histogram, 0 not. The rim's pixels are listed first, in raster order, and the
+    histograms and posteriors run over the list, not the window twice over: the rim is a
+    fraction of it."""
     h, w = bins.shape
     band_bins = np.empty(h * w, np.int64)
     band_inside = np.empty(h * w, np.bool_)
@@ -129,7 +122,7 @@ def rim_agreement_in_box(bins: np.ndarray, mask: np.ndarray, ys0: int, ys1: int,
     element of `spans` (region.element_spans of OpenCV's ellipse of side 2 band_px + 1): in a
     window band_px + 1 beyond that box, the pixels inside whose element holds a pixel outside
     (OpenCV's erosion, outside the window counting empty) and those outside whose element
-    holds one inside (dilation), then band_agreement (split_agreement's) of those pixels,
+    holds one inside (dilation), then band_agreement of those pixels,
     which is 0 where either band has fewer than 10 pixels. Each element
     row is tested by the distance to the nearest such pixel of that row (_row_distances), a
     few comparisons a pixel, one element row at a time over whole rows of the window (a loop

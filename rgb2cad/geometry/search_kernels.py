@@ -13,7 +13,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from rgb2cad.geometry.raster_kernels import silhouette_box_of
+from rgb2cad.geometry.raster_kernels import block_means_in_box, silhouette_box_of
 from rgb2cad.geometry.score_kernels import descriptor_score, edge_pose_score, silhouette_scores
 
 _SLOTS = 12  # (move, sign): move 0..5 each way, slot = 2 move + (0 for +, 1 for -)
@@ -179,7 +179,6 @@ def placed_poses(rotations: np.ndarray, offsets: np.ndarray, vertices: np.ndarra
     n = rotations.shape[0]
     poses = np.zeros((n, 4, 4))
     placed = np.zeros(n, np.bool_)
-    samples = (side // cells) ** 2
     for i in range(n):
         pose = np.eye(4)
         pose[:3, :3] = rotations[i]
@@ -188,14 +187,10 @@ def placed_poses(rotations: np.ndarray, offsets: np.ndarray, vertices: np.ndarra
         depth = reference_depth
         ok = True
         for _ in range(2):
-            mask, (y0, y1, x0, x1) = silhouette_box_of(pose, vertices, faces, front_sign,
-                                                       K_raster, side)
-            count = 0
-            for y in range(y0, y1 + 1):
-                for x in range(x0, x1 + 1):
-                    count += mask[y, x]
-            # The cells' coverage summed: each count / samples is exact for 8 x 8 samples.
-            area = count / samples
+            mask, box = silhouette_box_of(pose, vertices, faces, front_sign, K_raster, side)
+            # silhouette_cells' coverage summed (each cell a whole count over 8 x 8 samples,
+            # so the sum is exact in any order: numpy's, bit for bit).
+            area = block_means_in_box(mask, cells, *box).sum()
             if area <= 0:
                 ok = False
                 break

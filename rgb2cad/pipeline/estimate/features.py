@@ -16,13 +16,15 @@ import torch
 from rgb2cad.geometry.crop import Box, crop_matrix, warp
 from rgb2cad.geometry.edges import EdgeField, photo_edge_field
 from rgb2cad.geometry.region import colour_bins
+from rgb2cad.geometry.silhouette import CELL_SUPERSAMPLE
 from rgb2cad.images import InputError
 from rgb2cad.model.checkpoint import LoadedModel
 from rgb2cad.model.encoding import encode_depth, encode_rgb
 from rgb2cad.pipeline.estimate.config import EdgeConfig, EstimateConfig, LocateConfig
 from rgb2cad.pipeline.estimate.locate import grabcut_box, keypoint_map_box
 
-FIT_SUPERSAMPLE = 8  # silhouette samples across a cell of the keypoint map, each way
+# Silhouette samples across a cell of the keypoint map, each way: the placements' too.
+FIT_SUPERSAMPLE = CELL_SUPERSAMPLE
 
 
 class EstimateError(InputError):

@@ -66,6 +66,7 @@ def placed_view_poses(features: PhotoFeatures, repo: ObjectRepository, centre: n
     matches; the views shared among the workers' threads (one for None), a compiled call
     each."""
     workers = workers or Workers(1)
+
     def placed(views: np.ndarray) -> list:
         return place_views_on_mask(repo.outline_vertices, repo.outline_faces,
                                    repo.view_cam_from_obj[views, :3, :3], centre,
