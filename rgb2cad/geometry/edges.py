@@ -26,6 +26,7 @@ from rgb2cad.geometry.silhouette import mesh_winding
 
 EDGE_STEP_PX = 2.0  # visible_edge_samples' default spacing of the edge points, px
 EDGE_RASTER_SCALE = 4  # ...and of its visibility z-buffer: a quarter of the image's side
+CHANCE_WINDOW_PX = 15  # chance_agreement's window, px
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,7 @@ class EdgeField:
                 -0.5 * (self.distance.astype(np.float64) / tau_px) ** 2)
         return self._closeness[tau_px]
 
-    def chance(self, tau_px: float, window_px: int = 15) -> np.ndarray:
+    def chance(self, tau_px: float, window_px: int = CHANCE_WINDOW_PX) -> np.ndarray:
         """(H, W) float32 geometry.edges.chance_agreement's map, kept per tau and window:
         each of a photo's scorers asks for it."""
         key = (tau_px, window_px)
@@ -208,7 +209,8 @@ def edge_agreement(field: EdgeField, edges: MeshEdges, K: np.ndarray, cam_from_o
     return float(agree.sum() / len(uv))
 
 
-def chance_agreement(field: EdgeField, tau_px: float, window_px: int = 15) -> np.ndarray:
+def chance_agreement(field: EdgeField, tau_px: float,
+                     window_px: int = CHANCE_WINDOW_PX) -> np.ndarray:
     """(H, W) the agreement (edge_agreement's, per point) that an edge point of random
     direction would find at each pixel: the mean of exp(-d^2 / 2 tau^2) over a window_px
     square around it, times 2 / pi (the mean |cos| of a random angle); EdgeField.chance."""

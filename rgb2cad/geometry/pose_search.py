@@ -122,9 +122,9 @@ def place_views_on_mask(vertices: np.ndarray, faces: np.ndarray, rotations: np.n
     ray = np.linalg.solve(K, np.array([u, v, 1.0]))
     ray = ray / ray[2]
     side = cells * CELL_SUPERSAMPLE  # silhouette_cells' rasters
-    offsets = np.array([rotation @ centre_obj for rotation in rotations], dtype=np.float64)
+    rotations = np.ascontiguousarray(rotations, dtype=np.float64)
     poses, placed = search_kernels.placed_poses(
-        np.ascontiguousarray(rotations, dtype=np.float64), offsets,
+        rotations, rotations @ np.asarray(centre_obj, dtype=np.float64),
         np.ascontiguousarray(vertices, dtype=np.float64),
         np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3), -int(winding),
         scale_crop_matrix(0.0, 0.0, image_size, side) @ K, side, cells, ray, mass,

@@ -23,9 +23,6 @@ from rgb2cad.model.encoding import encode_depth, encode_rgb
 from rgb2cad.pipeline.estimate.config import EdgeConfig, EstimateConfig, LocateConfig
 from rgb2cad.pipeline.estimate.locate import grabcut_box, keypoint_map_box
 
-# Silhouette samples across a cell of the keypoint map, each way: the placements' too.
-FIT_SUPERSAMPLE = CELL_SUPERSAMPLE
-
 
 class EstimateError(InputError):
     """Input that cannot be estimated (an unreadable image, a box outside it, a repository of
@@ -75,9 +72,9 @@ class PhotoFeatures:
 
     @property
     def fit_side(self) -> int:
-        """The side, px, of the fits' silhouettes (scoring.fit_raster): FIT_SUPERSAMPLE
+        """The side, px, of the fits' silhouettes (scoring.fit_raster): CELL_SUPERSAMPLE
         samples across each cell of the keypoint map."""
-        return self.prob_map.shape[0] * FIT_SUPERSAMPLE
+        return self.prob_map.shape[0] * CELL_SUPERSAMPLE
 
     @cached_property
     def colour_bins(self) -> np.ndarray | None:

@@ -37,7 +37,7 @@ from rgb2cad.pipeline.estimate.features import PhotoFeatures
 
 def fit_raster(features: PhotoFeatures, repo: ObjectRepository,
                cam_from_obj: np.ndarray) -> np.ndarray:
-    """(S, S) bool the model's silhouette at a pose, FIT_SUPERSAMPLE samples across each
+    """(S, S) bool the model's silhouette at a pose, CELL_SUPERSAMPLE samples across each
     cell of the keypoint map (geometry.silhouette.silhouette_raster)."""
     return silhouette_raster(repo.outline_vertices, repo.outline_faces, features.K_crop,
                              cam_from_obj, features.input_size, features.fit_side,
