@@ -8,8 +8,8 @@ import json
 import click
 
 from rgb2cad import __version__
-from rgb2cad.cli_configs import estimate_config, floats, render_settings
-from rgb2cad.cli_logging import setup_logging
+from rgb2cad.cli_configs import box_option, estimate_config, floats, render_settings
+from rgb2cad.cli_logging import click_error, setup_logging
 from rgb2cad.cli_options import (
     DEMO_OPTIONS,
     ESTIMATE_OPTIONS,
@@ -65,8 +65,9 @@ def render(ctx, **o) -> None:
     cad_dir = o["cad_dir"] or write_builtin_objects(o["out_dir"] / "builtin_cad")
     try:
         summary = render_cache(cad_dir, o["out_dir"], config, options, rgbd=rgbd)
-    except (MeshError, FileNotFoundError, CacheLockedError, RayUnavailableError) as exc:
-        raise click.ClickException(str(exc)) from None
+    except Exception as exc:
+        raise click_error(exc, "render", (MeshError, FileNotFoundError, CacheLockedError,
+                                          RayUnavailableError)) from None
     rate = summary.views_rendered / summary.seconds if summary.seconds > 0 else 0.0
     click.echo(f"rendered {len(summary.rendered)}, cached {len(summary.cached)}, "
                f"failed {len(summary.failed)} objects; {summary.views_rendered} views in "
@@ -102,8 +103,8 @@ def train(ctx, **o) -> None:
     try:
         summary = run_training(o["cache_dir"], o["run_dir"], config, resume=o["resume"],
                                progress=not ctx.obj["quiet"])
-    except (TrainError, FileNotFoundError) as exc:
-        raise click.ClickException(str(exc)) from None
+    except Exception as exc:
+        raise click_error(exc, "train", (TrainError, FileNotFoundError)) from None
     click.echo(f"trained {summary.steps} steps ({config.mode}, {o['backbone']}); "
                f"model: {summary.model_path}")
 
@@ -131,8 +132,9 @@ def export(ctx, **o) -> None:
         else:
             summary = export_repository(*args, objects, config, o["force"], progress=not quiet,
                                         device=o["device"], shard=o["shard"])
-    except (ExportError, FileNotFoundError, ValueError, RayUnavailableError) as exc:
-        raise click.ClickException(str(exc)) from None
+    except Exception as exc:
+        raise click_error(exc, "export", (ExportError, FileNotFoundError, ValueError,
+                                          RayUnavailableError)) from None
     click.echo(f"exported {len(summary.exported)}, already there {len(summary.skipped)}, "
                f"failed {len(summary.failed)} objects; repository: {o['out_path']}")
     if not summary.ok:
@@ -154,8 +156,8 @@ def merge(out, sources) -> None:
 
     try:
         click.echo(merge_outputs(out, list(sources)))
-    except (OSError, ValueError, CacheLockedError) as exc:
-        raise click.ClickException(str(exc)) from None
+    except Exception as exc:
+        raise click_error(exc, "merge", (OSError, ValueError, CacheLockedError)) from None
 
 
 @main.command()
@@ -175,11 +177,7 @@ def estimate(ctx, **o) -> None:
     """
     from rgb2cad.pipeline.estimate import CameraOptions, run_estimate
 
-    try:
-        box = floats(o["bbox"], 4, "--bbox") if o["bbox"] else None
-    except click.BadParameter:
-        raise click.ClickException(f"--bbox {o['bbox']!r}: expected four numbers x0,y0,x1,y1 "
-                                   "in pixels") from None
+    box = box_option(o["bbox"])
     camera = CameraOptions(o["K_text"], o["camera"], o["focal_mm"], o["sensor_mm"])
     try:
         summary = run_estimate(
@@ -187,9 +185,8 @@ def estimate(ctx, **o) -> None:
             o["object_id"], o["out_path"], o["viz_dir"], o["device"],
             on_result=lambda r: click.echo(json.dumps(r.to_json())), workers=o["workers"],
             progress=not ctx.obj["quiet"])
-    except (FileNotFoundError, KeyError, ValueError, OSError) as exc:
-        raise click.ClickException(exc.args[0] if isinstance(exc, KeyError) else str(exc)) \
-            from None
+    except Exception as exc:
+        raise click_error(exc, "estimate", (KeyError, ValueError, OSError)) from None
     if not summary.ok:
         ctx.exit(1)
 
@@ -210,8 +207,8 @@ def evaluate(ctx, **o) -> None:
     try:
         summary = run_evaluate(o["dataset_spec"], o["run_dir"], o["repo_path"], o["out_dir"],
                                config, o["report_dir"], progress=not ctx.obj["quiet"])
-    except (FileNotFoundError, ValueError, OSError, RuntimeError) as exc:  # Ray's too
-        raise click.ClickException(str(exc)) from None
+    except Exception as exc:  # RuntimeError: Ray's too
+        raise click_error(exc, "evaluate", (ValueError, OSError, RuntimeError)) from None
     click.echo(summary.markdown, nl=False)
     if summary.report is not None:
         click.echo(f"report: {summary.report}")
@@ -228,7 +225,7 @@ def demo(ctx, **o) -> None:
     baselines and writes an HTML report with overlays and the loss plot. A rerun reuses the
     cache and the model.
     """
-    from rgb2cad.pipeline.demo import DemoConfig, run_demo
+    from rgb2cad.pipeline.demo import DemoConfig, DemoError, run_demo
     from rgb2cad.pipeline.render import RenderConfig
     from rgb2cad.pipeline.render.builtin_objects import BUILTIN_OBJECTS
 
@@ -241,7 +238,10 @@ def demo(ctx, **o) -> None:
                         test_views=o["test_views"],
                         render=RenderConfig(az_step_deg=o["az_step"], el_step_deg=o["el_step"],
                                             size=o["size"]))
-    run_demo(o["out_dir"], config, progress=not ctx.obj["quiet"], echo=click.echo)
+    try:
+        run_demo(o["out_dir"], config, progress=not ctx.obj["quiet"], echo=click.echo)
+    except Exception as exc:
+        raise click_error(exc, "demo", (DemoError,)) from None
 
 
 if __name__ == "__main__":

@@ -15,6 +15,17 @@ def floats(text: str, count: int | None = None, option: str = "") -> tuple[float
     return values
 
 
+def box_option(text: str | None) -> tuple[float, ...] | None:
+    """--bbox x0,y0,x1,y1 (None where not given); ClickException naming the form expected."""
+    if not text:
+        return None
+    try:
+        return floats(text, 4, "--bbox")
+    except click.BadParameter:
+        raise click.ClickException(f"--bbox {text!r}: expected four numbers x0,y0,x1,y1 "
+                                   "in pixels") from None
+
+
 def estimate_config(o: dict):
     """The EstimateConfig of estimate's and evaluate's shared options."""
     from rgb2cad.pipeline.estimate import EstimateConfig

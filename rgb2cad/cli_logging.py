@@ -29,3 +29,20 @@ def setup_logging(verbose: int, quiet: bool) -> None:
     # trimesh prints a traceback for every texture it cannot find (BOP models name one);
     # the geometry still loads, so only its errors are worth showing.
     logging.getLogger("trimesh").setLevel(logging.DEBUG if verbose > 1 else logging.CRITICAL)
+
+
+def click_error(exc: Exception, command: str, expected: tuple) -> Exception:
+    """The one line a command ends with on exc: the message of an expected error (the
+    stages' own name the file and the fix; a KeyError's is its argument), else
+    errors.describe_unexpected's, the traceback logged at debug level (`-v`)."""
+    import click
+
+    from rgb2cad.errors import describe_unexpected
+
+    if isinstance(exc, click.exceptions.Exit | click.ClickException | click.Abort):
+        return exc
+    if isinstance(exc, expected):
+        return click.ClickException(exc.args[0] if isinstance(exc, KeyError) else str(exc))
+    logging.getLogger("rgb2cad").debug("%s failed", command, exc_info=True)
+    return click.ClickException(describe_unexpected(exc, command) +
+                                f" (`rgb2cad -v {command}` logs the traceback)")

@@ -39,9 +39,11 @@ def _layer_violations(graph, layer: str, forbidden: tuple[str, ...]) -> list[str
 
 def test_layers_import_downwards_only():
     graph = _imports()
-    # geometry and the image and process helpers beside it import nothing else of rgb2cad.
+    # geometry and the image, process and error helpers beside it import nothing else of
+    # rgb2cad.
     leaf = [f"{m} -> {d}" for m, deps in graph.items()
-            if m.startswith("rgb2cad.geometry") or m in ("rgb2cad.images", "rgb2cad.processes")
+            if m.startswith("rgb2cad.geometry")
+            or m in ("rgb2cad.images", "rgb2cad.processes", "rgb2cad.errors")
             for d in deps if not d.startswith("rgb2cad.geometry")]
     assert leaf == []
     # cache holds the formats only: arrays in, arrays out, nothing computed on them.

@@ -13,9 +13,13 @@ import json
 import logging
 import shutil
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from rgb2cad.errors import describe_unexpected
+from rgb2cad.images import InputError
 from rgb2cad.model.checkpoint import MODEL_NAME, load_model
 from rgb2cad.model.network import NetworkConfig
 from rgb2cad.model.plots import plot_losses
@@ -28,6 +32,30 @@ from rgb2cad.pipeline.render import RenderConfig, RenderOptions, RGBDConfig, ren
 from rgb2cad.pipeline.render.builtin_objects import write_builtin_objects
 
 log = logging.getLogger(__name__)
+
+STAGES = ("rendering", "training", "exporting", "estimating poses in the held-out views",
+          "writing the report")
+
+
+class DemoError(RuntimeError):
+    """A stage of the demo failed; the message names the stage, the error and the fix."""
+
+
+@contextmanager
+def _stage(number: int) -> Iterator[None]:
+    """Any error of stage number (1-based, of STAGES) as one DemoError line: a user should
+    not read a traceback after minutes of work (it is logged at debug level, `-v`)."""
+    where = f"demo stage {number}/{len(STAGES)} ({STAGES[number - 1]})"
+    try:
+        yield
+    except (InputError, ValueError, RuntimeError, FileNotFoundError) as exc:
+        log.debug("%s failed", where, exc_info=True)
+        # The stages' own errors already name the file and the fix.
+        raise DemoError(f"{where} failed: {' '.join(str(exc).split())}") from exc
+    except Exception as exc:
+        log.debug("%s failed", where, exc_info=True)
+        raise DemoError(describe_unexpected(exc, f"{where} failed") +
+                        " (`rgb2cad -v demo` shows the traceback)") from exc
 
 
 @dataclass(frozen=True)
@@ -125,28 +153,32 @@ def run_demo(out_dir: Path, config: DemoConfig = DemoConfig(), progress: bool = 
     start = time.perf_counter()
     out_dir = Path(out_dir)
     echo(f"[1/5] rendering the built-in objects into {out_dir / 'cache'}")
-    views = _render(out_dir, config, progress)
+    with _stage(1):
+        views = _render(out_dir, config, progress)
     run = out_dir / "run"
     train_config = TrainConfig(batch=config.batch, size=config.size, workers=config.workers,
                                network=NetworkConfig(backbone=config.backbone))
-    reuse = _reusable(run, train_config)
-    if reuse:
-        echo(f"[2/5] reusing the trained model in {run}")
-    else:
-        _train(out_dir, run, train_config, config, start, progress, echo)
+    with _stage(2):
+        reuse = _reusable(run, train_config)
+        if reuse:
+            echo(f"[2/5] reusing the trained model in {run}")
+        else:
+            _train(out_dir, run, train_config, config, start, progress, echo)
     echo("[3/5] exporting the descriptor repositories")
     repo_path = out_dir / "repository.h5"
-    if not reuse and repo_path.exists():
-        repo_path.unlink()
-    export_repository(out_dir / "cache", run, repo_path, progress=progress)
+    with _stage(3):
+        if not reuse and repo_path.exists():
+            repo_path.unlink()
+        export_repository(out_dir / "cache", run, repo_path, progress=progress)
     echo("[4/5] estimating poses in the held-out colour views")
     report = out_dir / "report"
-    report.mkdir(parents=True, exist_ok=True)
-    plot_losses(run / "log.jsonl", report / "losses.png")
-    result = evaluate(f"views:{views}", run, repo_path, out_dir / "evaluation",
-                      EvaluateConfig(report_title="rgb2cad demo: held-out views",
-                                     estimate=config.estimate), report,
-                      progress, extra_images={"training losses": "losses.png"})
+    with _stage(4):
+        report.mkdir(parents=True, exist_ok=True)
+        plot_losses(run / "log.jsonl", report / "losses.png")
+        result = evaluate(f"views:{views}", run, repo_path, out_dir / "evaluation",
+                          EvaluateConfig(report_title="rgb2cad demo: held-out views",
+                                         estimate=config.estimate), report,
+                          progress, extra_images={"training losses": "losses.png"})
     echo("[5/5] the report is written")
     echo(result.markdown)
     minutes = (time.perf_counter() - start) / 60

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from rgb2cad.errors import describe_unexpected
 from rgb2cad.geometry.crop import Box
 from rgb2cad.images import InputError, image_size, read_image
 from rgb2cad.pipeline.estimate.camera import CameraError, CameraOptions
@@ -172,7 +173,7 @@ def _estimate_one(estimator: Estimator, path: Path, camera: CameraOptions, bbox:
         log.error("%s", exc)
         return PoseResult.failure(str(path), str(exc))
     except Exception as exc:  # one photo's failure never loses the rest of the batch
-        reason = f"{path}: unexpected {type(exc).__name__}: {exc}"
+        reason = describe_unexpected(exc, str(path))
         log.error("%s", reason)
         return PoseResult.failure(str(path), reason)
     result.image = str(path)
