@@ -1,5 +1,7 @@
 """Run by tests/test_scale_out.py under torchrun: one process of a data-parallel training run
-that writes, per step, its own weights' checksums to OUT/weights-RANK.json."""
+that writes, per step, its own weights' checksums to OUT/weights-RANK.json; or, as
+`ddp_worker.py mean OUT`, one process's losses reduced by distributed.mean_across, written to
+OUT/mean-RANK.json (rank 0 has a loss that rank 1 lacks)."""
 
 from __future__ import annotations
 
@@ -31,5 +33,21 @@ def main(cache: str, run: str, steps: int, stop_after: int) -> None:
     (Path(run) / f"weights-{rank}.json").write_text(json.dumps(seen))
 
 
+def mean(out: str) -> None:
+    from rgb2cad.model import distributed
+
+    context = distributed.start(torch.device("cpu"))
+    values = ({"total_loss": 1.0, "cross_view_loss": 0.5} if context.rank == 0
+              else {"total_loss": 3.0})
+    reduced = distributed.mean_across(context, values, ("cross_view_loss", "mask_loss",
+                                                        "total_loss"))
+    Path(out).mkdir(parents=True, exist_ok=True)
+    (Path(out) / f"mean-{context.rank}.json").write_text(json.dumps(reduced))
+    distributed.stop(context)
+
+
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))
+    if sys.argv[1] == "mean":
+        mean(sys.argv[2])
+    else:
+        main(sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))

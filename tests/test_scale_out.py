@@ -4,6 +4,7 @@ Blender renders and real exports of a tiny trained network."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 from pathlib import Path
@@ -177,6 +178,43 @@ def test_torchrun_two_processes_train_as_one_with_the_global_batch(train_cache, 
     for name, value in straight.items():
         # Adam divides by the root of tiny second moments: float noise grows to ~1e-6.
         assert torch.allclose(resumed[name], value, rtol=1e-4, atol=1e-5), name
+
+
+def test_torchrun_logs_a_loss_that_one_process_lacks_and_trains_one_image_a_process(
+        train_cache, tmp_path):
+    """The logged losses are reduced over fixed names: a loss present in one process only is
+    that process's value, not a shorter vector that gloo aborts on; and `--batch 2` over 2
+    processes (one image each, a cross view in one of them) trains through every phase."""
+    _torchrun(Path(__file__).with_name("ddp_worker.py"), "mean", tmp_path / "mean")
+    for rank in (0, 1):
+        reduced = json.loads((tmp_path / "mean" / f"mean-{rank}.json").read_text())
+        assert reduced == {"total_loss": 2.0, "cross_view_loss": 0.5}
+
+    # A catalogue where one object has no colour views: its images have no cross view, so
+    # in the transfer and joint steps one process has cross_view_loss and the other not (the
+    # reduction of unequal vectors that hung or aborted gloo before).
+    from rgb2cad.model.data import QuadrupletDataset, rgbd_source
+    from rgb2cad.pipeline.merge import merge_outputs
+    from rgb2cad.pipeline.render import RenderConfig
+    from rgb2cad.pipeline.render.builtin_objects import write_builtin_objects
+
+    bare = tmp_path / "bare"
+    grid = RenderConfig(az_step_deg=30.0, el_step_deg=30.0, size=64, distance_factors=(1.2,))
+    assert render_cache(write_builtin_objects(bare / "cad", ["table"]), bare / "cache", grid,
+                        RenderOptions(progress=False)).ok
+    mixed = tmp_path / "mixed"
+    merge_outputs(mixed, [train_cache, bare / "cache"])
+    data = QuadrupletDataset(mixed, 64, 8, 0, rgbd_source("synthetic", mixed), cross_view=True)
+    crosses = [bool(data[i]["cross"]) for i in range(8)]
+    assert crosses[4] != crosses[5] and crosses[6] != crosses[7]  # steps 2 and 3, one a rank
+
+    run = tmp_path / "one-image"
+    _torchrun("-m", "rgb2cad", "-q", "train", "--cache", mixed, "--out", run, "--steps", 4,
+              "--batch", 2, "--size", 64, "--workers", 0, "--device", "cpu", "--backbone",
+              "tiny", "--descriptor-dim", 64, timeout=120)
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert [r["phase"] for r in log] == ["depth"] * 2 + ["transfer", "joint"]
+    assert all(math.isfinite(r["total_loss"]) and "cross_view_loss" in r for r in log[2:])
 
 
 def test_a_two_task_ray_render_writes_the_shards_of_a_plain_render(tiny_cache, tmp_path):

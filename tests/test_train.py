@@ -137,7 +137,7 @@ def test_bad_inputs_are_one_line_errors(train_cache, tmp_path):
 
 
 def test_keypoints_on_object_known_answers():
-    from rgb2cad.model.train import keypoints_on_object
+    from rgb2cad.model.objectives import keypoints_on_object
 
     depth = torch.zeros(2, 64, 64)
     depth[0, :32, :32] = 1.0  # 4 object cells of 16 in the first view
@@ -268,3 +268,20 @@ def test_cross_view_transfer_step_trains_branch_d_only(train_cache):
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.rgb_net.parameters())
     for k, v in net.depth_net.state_dict().items():
         torch.testing.assert_close(v, depth_before[k], msg=k)
+
+
+@pytest.mark.parametrize("backbone", ["tiny", "efficientnet-lite0"])
+def test_a_joint_step_gives_every_parameter_a_gradient(train_cache, backbone):
+    """What lets DistributedDataParallel skip its search for unused parameters in the joint
+    phase (train._step_module): one image a step, with a cross view, and every parameter of
+    both branches gets a gradient."""
+    from rgb2cad.model.network import QuadrupletNet
+
+    net = QuadrupletNet(NetworkConfig(backbone=backbone, descriptor_dim=32), pretrained=False)
+    ds = QuadrupletDataset(train_cache, 64, 4, rgbd=SyntheticRGBD(train_cache), cross_view=True)
+    batch = {k: v[None].float() if v.is_floating_point() else v[None] for k, v in ds[0].items()}
+    losses = train_step(net, batch, tiny_config(), "joint", torch.Generator().manual_seed(0))
+    losses["total_loss"].backward()
+    idle = [name for name, p in net.named_parameters() if p.requires_grad and p.grad is None]
+    assert idle == []
+    assert {"triplet_loss", "local_l2_loss", "total_loss"} <= set(losses)

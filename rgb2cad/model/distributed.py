@@ -58,14 +58,24 @@ def stop(context: Context) -> None:
         dist.destroy_process_group()
 
 
-def mean_across(context: Context, values: dict[str, float]) -> dict[str, float]:
-    """Each value averaged over the processes (the global batch's loss for the log)."""
+def mean_across(context: Context, values: dict[str, float],
+                names: tuple[str, ...]) -> dict[str, float]:
+    """Each value averaged over the processes that have it (the global batch's loss for the
+    log). Every process reduces one vector over the fixed `names` (each a sum and a count),
+    so a loss that one process lacks (an image without a cross view) is absent from that
+    process's share, never a shorter vector that gloo refuses; names no process has are
+    left out. ValueError for a value whose name is not in `names`."""
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise ValueError(f"mean_across: {unknown} not among the reduced names {names}")
     if not context.active or not values:
         return values
-    names = sorted(values)
-    t = torch.tensor([values[n] for n in names], dtype=torch.float64, device=context.device)
+    sums = [values.get(n, 0.0) for n in names]
+    counts = [float(n in values) for n in names]
+    t = torch.tensor([sums, counts], dtype=torch.float64, device=context.device)
     dist.all_reduce(t)
-    return {n: float(v) / context.world for n, v in zip(names, t.tolist(), strict=True)}
+    total, count = t.tolist()
+    return {n: s / c for n, s, c in zip(names, total, count, strict=True) if c > 0}
 
 
 def any_across(context: Context, flag: bool) -> bool:

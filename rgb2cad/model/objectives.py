@@ -136,3 +136,15 @@ def transfer_losses(out_c: dict, out_d: dict, cfg: ObjectiveConfig,
     probs_c = torch.stack([1 - prob_c, prob_c], dim=-1).reshape(-1, 2)
     consistency = consistency_loss(flatten_cells(out_d["logits"]).reshape(-1, 2), probs_c)
     return {"local_l2_loss": local, "consistency_loss": consistency}
+
+
+def keypoints_on_object(prob: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """Fraction of the m top-scoring cells that lie on the object, m being the number of object
+    cells of each view: 1 when the KPN ranks every object cell first, about the object's share
+    of the image for random scores (a sign of collapse)."""
+    mask = (depth[:, 8::16, 8::16] > 0).flatten(1)
+    order = prob.flatten(1).argsort(dim=1, descending=True)
+    ranked = mask.gather(1, order)
+    m = mask.sum(1, keepdim=True)
+    hits = (ranked & (torch.arange(mask.shape[1], device=mask.device)[None] < m)).sum(1)
+    return (hits.float() / m.squeeze(1).clamp_min(1)).mean()

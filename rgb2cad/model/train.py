@@ -31,6 +31,7 @@ from rgb2cad.model.objectives import (
     ObjectiveConfig,
     cross_view_loss,
     depth_pair_losses,
+    keypoints_on_object,
     transfer_losses,
 )
 from rgb2cad.model.plots import plot_losses
@@ -123,6 +124,11 @@ def _worker_init(_: int) -> None:
     cv2.setNumThreads(1)  # the loader's processes share the cores with training
 
 
+# Every value train_step may return, in the order the log is reduced across processes.
+LOGGED = ("triplet_loss", "rel_pose_loss", "mask_loss", "keypoints_on_object",
+          "local_l2_loss", "consistency_loss", "cross_view_loss", "total_loss")
+
+
 def train_step(net: QuadrupletNet, batch: dict, config: TrainConfig, phase: str,
                generator: torch.Generator | list[torch.Generator]) -> dict[str, torch.Tensor]:
     """Losses of one step (before backward). Keys end in `_loss`; `total_loss` is L_all.
@@ -196,18 +202,6 @@ class _Step(torch.nn.Module):
 
     def forward(self, batch: dict, phase: str, generators: list[torch.Generator]) -> dict:
         return train_step(self.net, batch, self.config, phase, generators)
-
-
-def keypoints_on_object(prob: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
-    """Fraction of the m top-scoring cells that lie on the object, m being the number of object
-    cells of each view: 1 when the KPN ranks every object cell first, about the object's share
-    of the image for random scores (a sign of collapse)."""
-    mask = (depth[:, 8::16, 8::16] > 0).flatten(1)
-    order = prob.flatten(1).argsort(dim=1, descending=True)
-    ranked = mask.gather(1, order)
-    m = mask.sum(1, keepdim=True)
-    hits = (ranked & (torch.arange(mask.shape[1], device=mask.device)[None] < m)).sum(1)
-    return (hits.float() / m.squeeze(1).clamp_min(1)).mean()
 
 
 def _read_log(path: Path, upto: int) -> list[str]:
@@ -295,7 +289,7 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     set_training(net, True)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     start = _resume(net, optimizer, checkpoint_path, config, device, run_dir, resume)
-    step_module = _step_module(net, config, context)
+    step_module, built_for = None, None
     log_path = run_dir / "log.jsonl"
     if context.main:
         _start_files(run_dir, config, start)
@@ -309,6 +303,8 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
             phase = config.phase(step)
             generators = sample_generators(batch, config.seed)  # resumable sampling
             batch = _to_device(batch, device)
+            if phase != built_for:  # each phase its own search for unused parameters
+                step_module, built_for = _step_module(net, config, context, phase), phase
             optimizer.zero_grad(set_to_none=True)
             losses = step_module(batch, phase, generators)
             if losses["total_loss"].requires_grad:
@@ -317,7 +313,7 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
             if on_step is not None:
                 on_step(step, net)
             values = distributed.mean_across(
-                context, {k: float(v.detach()) for k, v in losses.items()})
+                context, {k: float(v.detach()) for k, v in losses.items()}, LOGGED)
             _report(log_file, bar, {"step": step, "phase": phase,
                                     "seconds": time.perf_counter() - t0, **values})
             stopping = stop_after is not None and step + 1 >= stop_after
@@ -364,16 +360,20 @@ def _network_and_data(cache_dir: Path, config: TrainConfig, pretrained: bool):
     return net, dataset
 
 
-def _step_module(net: QuadrupletNet, config: TrainConfig, context) -> torch.nn.Module:
+def _step_module(net: QuadrupletNet, config: TrainConfig, context,
+                 phase: str) -> torch.nn.Module:
     """train_step as a module; under torchrun wrapped in DistributedDataParallel, which
-    averages the gradients across the processes in backward."""
+    averages the gradients across the processes in backward. Only the depth phase (branch
+    D idle) and the transfer and zdda phases (the depth network frozen) leave parameters
+    without a gradient, which DDP must then search for at every step; a joint step gives
+    every parameter one (test_a_joint_step_gives_every_parameter_a_gradient)."""
     module = _Step(net, config)
     if not context.active:
         return module
     device = context.device
     return torch.nn.parallel.DistributedDataParallel(
         module, device_ids=[device.index] if device.type == "cuda" else None,
-        find_unused_parameters=True)  # each phase trains only some branches
+        find_unused_parameters=phase != "joint")
 
 
 def _loader(dataset, config: TrainConfig, start: int, context):
