@@ -8,7 +8,13 @@ import json
 import click
 
 from rgb2cad import __version__
-from rgb2cad.cli_configs import box_option, estimate_config, floats, render_settings
+from rgb2cad.cli_configs import (
+    box_option,
+    estimate_config,
+    evaluate_config,
+    floats,
+    render_settings,
+)
 from rgb2cad.cli_logging import click_error, setup_logging
 from rgb2cad.cli_options import (
     DEMO_OPTIONS,
@@ -184,7 +190,7 @@ def estimate(ctx, **o) -> None:
             list(o["images"]), o["run_dir"], o["repo_path"], estimate_config(o), camera, box,
             o["object_id"], o["out_path"], o["viz_dir"], o["device"],
             on_result=lambda r: click.echo(json.dumps(r.to_json())), workers=o["workers"],
-            progress=not ctx.obj["quiet"])
+            progress=not ctx.obj["quiet"], detections=o["detections"])
     except Exception as exc:
         raise click_error(exc, "estimate", (KeyError, ValueError, OSError)) from None
     if not summary.ok:
@@ -196,14 +202,12 @@ def estimate(ctx, **o) -> None:
 @click.pass_context
 def evaluate(ctx, **o) -> None:
     """Evaluate on an annotated data set with the ground-truth boxes: the paper's Az., El.,
-    Pl. accuracy at pi/6, Acc_pi/6 and MedErr per object and overall, for each method."""
-    from rgb2cad.pipeline.evaluate import METHODS, EvaluateConfig
+    Pl. accuracy at pi/6, Acc_pi/6 and MedErr per object and overall, for each method; with
+    --targets (BOP data sets) BOP's protocol: the targets only, from --detections (else the
+    annotated boxes), AR_MSSD and AR_MSPD too, bop_<method>.csv as BOP's results file."""
     from rgb2cad.pipeline.evaluate import evaluate as run_evaluate
 
-    config = EvaluateConfig(methods=tuple(o["methods"]) or METHODS, group_by=o["group_by"],
-                            modality=o["modality"], estimate=estimate_config(o),
-                            device=o["device"], min_visib=o["min_visib"], every=o["every"],
-                            workers=o["workers"], ray=o["ray"], ray_cpus=o["ray_cpus"])
+    config = evaluate_config(o)
     try:
         summary = run_evaluate(o["dataset_spec"], o["run_dir"], o["repo_path"], o["out_dir"],
                                config, o["report_dir"], progress=not ctx.obj["quiet"])
@@ -227,12 +231,7 @@ def demo(ctx, **o) -> None:
     """
     from rgb2cad.pipeline.demo import DemoConfig, DemoError, run_demo
     from rgb2cad.pipeline.render import RenderConfig
-    from rgb2cad.pipeline.render.builtin_objects import BUILTIN_OBJECTS
 
-    unknown = [name for name in o["objects"] if name not in BUILTIN_OBJECTS]
-    if unknown:
-        raise click.UsageError(f"unknown built-in object {unknown[0]!r}; choose from "
-                               f"{', '.join(BUILTIN_OBJECTS)}")
     config = DemoConfig(minutes=o["minutes"], objects=tuple(o["objects"]),
                         backbone=o["backbone"], size=o["size"], rgbd_views=o["rgbd_views"],
                         test_views=o["test_views"],

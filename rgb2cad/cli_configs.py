@@ -37,6 +37,18 @@ def estimate_config(o: dict):
         verify__min_score=o["min_score"], locate__enabled=o.get("locate", True))
 
 
+def evaluate_config(o: dict):
+    """The EvaluateConfig of evaluate's options."""
+    from rgb2cad.pipeline.evaluate import METHODS, EvaluateConfig
+
+    return EvaluateConfig(methods=tuple(o["methods"]) or METHODS, group_by=o["group_by"],
+                          modality=o["modality"], estimate=estimate_config(o),
+                          device=o["device"], min_visib=o["min_visib"], every=o["every"],
+                          workers=o["workers"], ray=o["ray"], ray_cpus=o["ray_cpus"],
+                          targets=o["targets"] and str(o["targets"]),
+                          detections=o["detections"] and str(o["detections"]))
+
+
 def render_settings(o: dict, progress: bool):
     """RenderConfig, RGBDConfig and RenderOptions of render's options; UsageError naming
     the bad one."""

@@ -22,6 +22,17 @@ def _share(ctx, param, value):
         raise click.BadParameter(str(exc)) from None
 
 
+def _builtin(ctx, param, value):
+    """--objects checked against the built-in objects' names."""
+    from rgb2cad.pipeline.render.builtin_objects import BUILTIN_OBJECTS
+
+    unknown = [name for name in value if name not in BUILTIN_OBJECTS]
+    if unknown:
+        raise click.BadParameter(f"unknown built-in object {unknown[0]!r}; choose from "
+                                 f"{', '.join(BUILTIN_OBJECTS)}")
+    return value
+
+
 SHARD_HELP = ("Only share I of N of the catalogue (1 <= I <= N), balanced by mesh size and the "
               "same in every job: N jobs (a Slurm array, N machines) each take one share, into "
               "one shared {into} or N, then `rgb2cad merge` (docs/scaling.md).")
@@ -235,6 +246,11 @@ ESTIMATE_OPTIONS = _stack(
     click.option("--sensor-mm", type=float, help="Sensor width, mm (with --focal-mm)."),
     click.option("--bbox", help="The object's box x0,y0,x1,y1 in pixels; default: located in "
                  "the photo (see --locate)."),
+    click.option("--detections", type=click.Path(dir_okay=False, path_type=Path),
+                 help="A detector's output, a JSON list of {image, bbox [x, y, w, h], score, "
+                      "segmentation (COCO RLE), object_id}: each detection of a photo is "
+                      "estimated with its box and mask (one JSON line each, with detection "
+                      "and detection_score) instead of --bbox (docs/formats.md)."),
     click.option("--locate/--no-locate", default=True, show_default=True,
                  help="Without --bbox, find the object's box first (the keypoint map of the whole "
                  "photo, tightened by GrabCut) and report it as located_bbox; --no-locate crops "
@@ -281,6 +297,15 @@ EVALUATE_OPTIONS = _stack(
                       "real-photo headline figure, 0.1 as BOP does)."),
     click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
                  help="Every n-th image of the data set only (a quicker, smaller sample)."),
+    click.option("--targets", type=click.Path(dir_okay=False, path_type=Path),
+                 help="BOP's protocol: estimate exactly the targets of this list "
+                      "(test_targets_bop19.json), up to inst_count instances an image and "
+                      "object, and add AR_MSSD and AR_MSPD to the tables (bop:DIR only; "
+                      "--min-visib does not apply)."),
+    click.option("--detections", type=click.Path(dir_okay=False, path_type=Path),
+                 help="With --targets: a detector's output in the BOP default-detections "
+                      "format (boxes, COCO RLE masks, scores); each target's best-scoring "
+                      "detections are estimated instead of the annotated boxes."),
     click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
                  help="Processes sharing the images (each with cores / workers threads), or "
                       "with --ray Ray actors."),
@@ -297,7 +322,8 @@ DEMO_OPTIONS = _stack(
                  default=Path("rgb2cad-demo"), show_default=True, help="Everything goes here."),
     click.option("--minutes", type=click.FloatRange(min=1), default=15.0, show_default=True,
                  help="Time budget of the whole demo; training gets what rendering leaves."),
-    click.option("--objects", multiple=True, help="Built-in objects to use (repeatable); default "
+    click.option("--objects", multiple=True, callback=_builtin,
+                 help="Built-in objects to use (repeatable); default "
                  "all: chair, table, bed, desk, sofa, mug, hammer, wrench, screwdriver."),
     click.option("--backbone", type=click.Choice(["efficientnet-lite0", "vgg16", "tiny"]),
                  default="efficientnet-lite0", show_default=True),

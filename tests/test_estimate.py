@@ -155,6 +155,51 @@ def test_estimate_and_evaluate_on_held_out_colour_views(train_cache, tiny_run, r
     assert (report / "index.html").is_file() and list((report / "overlays").glob("*.png"))
 
 
+def test_estimate_takes_a_detectors_boxes_and_masks_per_photo(train_cache, tiny_run, repo,
+                                                              tmp_path):
+    """--detections: each detection of a photo is one estimate (best score first) with its
+    box, mask and object; a photo without any is skipped; a rerun with --out skips the
+    finished detections; the .h5 results keep which detection each row is."""
+    from pycocotools import mask as coco_mask
+
+    from rgb2cad.pipeline.estimate import CameraOptions, EstimateConfig, run_estimate
+
+    data = write_views_dataset(train_cache, tmp_path / "views")
+    first, second = load_views(data)[:2]
+    (tmp_path / "cam.json").write_text(json.dumps({"cam_K": first.K.ravel().tolist()}))
+    x0, y0, x1, y1 = first.bbox
+    mask = np.zeros(cv2.imread(str(first.image)).shape[:2], np.uint8)
+    mask[int(y0):int(y1) + 1, int(x0):int(x1) + 1] = 1
+    rle = coco_mask.encode(np.asfortranarray(mask))
+    detections = [
+        {"image": first.image.name, "bbox": [x0, y0, x1 - x0, y1 - y0], "score": 0.4},
+        {"image": str(first.image), "bbox": [x0, y0, x1 - x0, y1 - y0], "score": 0.9,
+         "object_id": first.object_id,
+         "segmentation": {"counts": rle["counts"].decode(), "size": list(mask.shape)}}]
+    (tmp_path / "detections.json").write_text(json.dumps(detections))
+    result = CliRunner().invoke(cli, [
+        "-q", "estimate", str(first.image), str(second.image), "--repo", str(repo), "--model",
+        str(tiny_run), "--camera", str(tmp_path / "cam.json"), "--size", "128",
+        "--detections", str(tmp_path / "detections.json"), "--out", str(tmp_path / "res.h5")])
+    assert result.exit_code == 0, result.output
+    records = [json.loads(line) for line in result.stdout.splitlines()]
+    assert [(r["detection"], r["detection_score"]) for r in records] == [(0, 0.9), (1, 0.4)]
+    assert records[0]["object_id"] == first.object_id
+    assert all(r["image"] == str(first.image) for r in records)
+    with h5py.File(tmp_path / "res.h5", "r") as f:
+        assert f["detection"][:].tolist() == [0, 1] and f["detection_score"][0] == 0.9
+    again = run_estimate([first.image, second.image], tiny_run, repo,
+                         EstimateConfig().replace(size=128),
+                         CameraOptions(camera=tmp_path / "cam.json"),
+                         out_path=tmp_path / "res.h5", detections=tmp_path / "detections.json")
+    assert again.skipped == 2 and again.results == []
+    refused = CliRunner().invoke(cli, [
+        "-q", "estimate", str(first.image), "--repo", str(repo), "--model", str(tiny_run),
+        "--camera", str(tmp_path / "cam.json"), "--bbox", "1,1,20,20",
+        "--detections", str(tmp_path / "detections.json")])
+    assert refused.exit_code == 1 and "--bbox or --detections" in refused.output
+
+
 def test_bad_inputs_are_one_line_and_the_batch_goes_on(train_cache, tiny_run, repo, tmp_path):
     data = write_views_dataset(train_cache, tmp_path / "views")
     good = load_views(data)[0].image
@@ -226,6 +271,42 @@ def test_evaluate_on_the_real_ycbv_photo(shared_dir, tmp_path):
     csv = (out / "bop_template.csv").read_text().splitlines()
     assert csv[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(csv) == 4
     assert len(csv[1].split(",")) == 7 and len(csv[1].split(",")[4].split()) == 9
+
+    # BOP's protocol: a target list and a detector's output (the annotated boxes as
+    # detections, a box mask each, and a spurious lower-scored detection of the drill).
+    from pycocotools import mask as coco_mask
+
+    targets = [{"scene_id": 0, "im_id": 629, "obj_id": i.key["obj_id"], "inst_count": 1}
+               for i in instances]
+    detections = []
+    for inst in instances:
+        x0, y0, x1, y1 = inst.bbox
+        mask = np.zeros((480, 640), np.uint8)
+        mask[int(y0):int(y1) + 1, int(x0):int(x1) + 1] = 1
+        rle = coco_mask.encode(np.asfortranarray(mask))
+        detections.append({"scene_id": 0, "image_id": 629, "category_id": inst.key["obj_id"],
+                           "score": 0.9, "bbox": [x0, y0, x1 - x0, y1 - y0], "time": 0.05,
+                           "segmentation": {"counts": rle["counts"].decode(),
+                                            "size": [480, 640]}})
+    detections.append({**detections[-1], "score": 0.2, "bbox": [0, 0, 50, 50]})
+    (tmp_path / "targets.json").write_text(json.dumps(targets))
+    (tmp_path / "detections.json").write_text(json.dumps(detections))
+    bop_out = tmp_path / "bop"
+    result = CliRunner().invoke(cli, [
+        "-q", "evaluate", "--dataset", f"bop:{bop}", "--repo", str(tmp_path / "repo.h5"),
+        "--model", str(run), "--out", str(bop_out), "--size", "128",
+        "--template-candidates", "0", "--targets", str(tmp_path / "targets.json"),
+        "--detections", str(tmp_path / "detections.json"), "--method", "ours"])
+    assert result.exit_code == 0, result.output
+    assert "| ours | overall | 3 |" in result.output and "AR_MSSD" in result.output
+    bop_scores = json.loads((bop_out / "metrics.json").read_text())["bop"]["ours"]
+    assert bop_scores["overall"]["targets"] == 3
+    assert 0.0 <= bop_scores["overall"]["ar_mssd"] <= bop_scores["overall"]["ar_mean"] * 2
+    rows = (bop_out / "bop_ours.csv").read_text().splitlines()[1:]
+    assert len(rows) == 3  # the best detection of each target, not the spurious one
+    assert all(0.0 < float(r.split(",")[3]) <= 0.9 for r in rows)  # a confidence
+    results = json.loads((bop_out / "results.json").read_text())
+    assert all("segmentation" not in r and r["det_score"] == 0.9 for r in results)
 
 
 def test_bop_depth_and_masks_are_read(shared_dir):

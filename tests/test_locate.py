@@ -50,3 +50,42 @@ def test_grabcut_on_a_large_photo_works_on_a_reduced_copy_and_maps_back():
     cv2.circle(image, (1200, 960), 320, (230, 40, 30), -1)  # x 880-1520, y 640-1280
     x0, y0, x1, y1 = grabcut_box(image, (760.0, 560.0, 1600.0, 1400.0))
     assert max(abs(x0 - 880), abs(y0 - 640), abs(x1 - 1520), abs(y1 - 1280)) <= 12
+
+
+def test_a_detectors_mask_steers_the_fits_map_and_the_keypoints(tiny_run):
+    """With a mask the fits' map is its share of each cell (blend, weight 1) and only
+    keypoints on it, grown by a cell, are kept (keypoints_inside); by default the map is
+    the larger of the two maps; weight 0 is the estimate without a mask."""
+    import numpy as np
+
+    from rgb2cad.model.checkpoint import load_model
+    from rgb2cad.pipeline.estimate import EstimateConfig, photo_features
+    from rgb2cad.pipeline.estimate.features import mask_coverage
+
+    model = load_model(tiny_run)
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    mask = np.zeros((240, 320), bool)
+    mask[100:140, 120:200] = True
+    box = (120, 100, 199, 139)
+    config = EstimateConfig().replace(size=128)
+    plain = photo_features(model, image, K, box, config)
+    masked = photo_features(model, image, K, box, config.replace(
+        mask__combine="blend", mask__keypoints_inside=True), mask)
+    crop_from_image = masked.K_crop @ np.linalg.inv(K)
+    coverage = mask_coverage(mask, crop_from_image, 128, plain.prob_map.shape[0])
+    assert np.allclose(masked.prob_map, coverage) and not np.allclose(plain.prob_map, coverage)
+    uv = (crop_from_image @ np.c_[masked.pixels, np.ones(len(masked.pixels))].T)[:2].T
+    cells = (uv // (128 // coverage.shape[0])).astype(int)
+    grown = np.zeros_like(coverage, bool)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            grown |= np.roll(np.roll(coverage > 0, dy, 0), dx, 1)
+    assert len(cells) > 0 and grown[cells[:, 1], cells[:, 0]].all()
+    default = photo_features(model, image, K, box, config, mask)
+    assert np.allclose(default.prob_map, np.maximum(coverage, plain.prob_map))
+    assert np.array_equal(default.pixels, plain.pixels)
+    off = photo_features(model, image, K, box, config.replace(mask__weight=0.0), mask)
+    assert np.array_equal(off.prob_map, plain.prob_map)
+    assert np.array_equal(off.pixels, plain.pixels)

@@ -59,7 +59,13 @@ def summarize(errors: list[dict], threshold: float = THRESHOLD) -> dict:
         return {"n": 0}
     arr = {k: np.array([e.get(k, e["geodesic"]) for e in errors])
            for k in ("geodesic", "geodesic_sym", "azimuth", "elevation", "inplane")}
+    # Translation errors where the estimates have them (translation_errors), failures left
+    # out: None where none has.
+    shift = [e["translation"] for e in errors if "translation" in e]
+    depth = [e["depth_rel"] for e in errors if "depth_rel" in e]
     return {"n": len(errors),
+            "med_t_err": float(np.median(shift)) if shift else None,
+            "med_depth_err": float(np.median(depth)) if depth else None,
             "az_acc": float((arr["azimuth"] < threshold).mean()),
             "el_acc": float((arr["elevation"] < threshold).mean()),
             "pl_acc": float((arr["inplane"] < threshold).mean()),
@@ -67,6 +73,13 @@ def summarize(errors: list[dict], threshold: float = THRESHOLD) -> dict:
             "med_err": float(np.median(arr["geodesic"])),
             "acc_pi6_sym": float((arr["geodesic_sym"] < threshold).mean()),
             "med_err_sym": float(np.median(arr["geodesic_sym"]))}
+
+
+def translation_errors(t_est: np.ndarray, t_gt: np.ndarray) -> dict:
+    """The distance (model units) between an estimated translation (3,) and the ground
+    truth's, and the depth's error relative to the true depth."""
+    return {"translation": float(np.linalg.norm(np.asarray(t_est) - t_gt)),
+            "depth_rel": float(abs(t_est[2] - t_gt[2]) / max(abs(t_gt[2]), 1e-12))}
 
 
 FAILED = {"geodesic": np.pi, "geodesic_sym": np.pi, "azimuth": np.pi, "elevation": np.pi,

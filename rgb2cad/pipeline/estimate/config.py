@@ -159,6 +159,24 @@ class LocateConfig:
 
 
 @dataclass(frozen=True)
+class MaskConfig:
+    """A detector's mask of the object, where one is given (Estimator.estimate's `mask`): the
+    map that the fits and placements compare the model's silhouette against becomes the
+    larger of `weight` x the mask's share of each cell and the network's keypoint map
+    (`combine` "max"; "blend": weight x mask + (1 - weight) x map), and with
+    `keypoints_inside` only the photo's keypoints on the mask (grown by one cell) are
+    matched. Measured on LM-O's default detections (docs/benchmarks.md): the mask alone as
+    the map (blend, weight 1) lost 0.01 of the BOP mean to the boxes alone and pushed the
+    depth out (a visible mask is smaller than the occluded object's silhouette); the
+    larger of the two gained 0.01 and 0.03 Acc_pi/6; the keypoints on the mask alone
+    changed nothing beyond the spread."""
+
+    weight: float = 1.0  # 0 ignores the mask
+    keypoints_inside: bool = False
+    combine: str = "max"
+
+
+@dataclass(frozen=True)
 class CatalogueConfig:
     """Catalogues of index_from objects or more: an inner-product index over all their
     descriptors shortlists the `shortlist` objects most like the photo, and only those are
@@ -188,6 +206,7 @@ class EstimateConfig:
     templates: TemplateConfig = field(default_factory=TemplateConfig)
     locate: LocateConfig = field(default_factory=LocateConfig)
     catalogue: CatalogueConfig = field(default_factory=CatalogueConfig)
+    mask: MaskConfig = field(default_factory=MaskConfig)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=1)

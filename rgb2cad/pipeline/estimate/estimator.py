@@ -10,7 +10,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from rgb2cad.cache.repository import ObjectRepository, read_attrs, read_repository
-from rgb2cad.geometry.crop import Box
+from rgb2cad.geometry.crop import Box, bbox_of_mask
 from rgb2cad.geometry.viewpoint import angles_from_rotation
 from rgb2cad.model.checkpoint import LoadedModel, load_model, model_sha256
 from rgb2cad.pipeline.estimate.config import EstimateConfig
@@ -34,7 +34,8 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                    config: EstimateConfig = EstimateConfig(),
                    outlines: OutlineCache | None = None,
                    index: CatalogueIndex | None = None,
-                   workers: Workers | None = None) -> PoseResult:
+                   workers: Workers | None = None,
+                   mask: np.ndarray | None = None) -> PoseResult:
     """Pose of the best-matching object of `repos` in one photo (H, W, 3) uint8 (or depth
     map (H, W), see photo_features) with intrinsics K (3, 3). Without a bbox a colour
     photo's object is located first (LocateConfig). `outlines` keeps what is derived from
@@ -42,10 +43,15 @@ def estimate_image(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     shortlists the objects of a large catalogue that are matched (shortlist); `workers` share
     its stages' work (an Estimator passes its own; workers_for(config) for None).
     Estimator.estimate also holds numpy's BLAS to one thread around it, which a direct caller
-    may want too."""
+    may want too. `mask` (H, W) bool, a detector's mask of the object, steers the fits and
+    the keypoints (MaskConfig) and gives the box where there is none."""
     outlines = outlines or OutlineCache()
     workers = workers or workers_for(config)
-    features = photo_features(model, image, K, bbox, config)
+    if mask is not None and bbox is None:
+        bbox = bbox_of_mask(mask)
+        if bbox is None:
+            raise EstimateError("the mask is empty: give the object's mask or its box")
+    features = photo_features(model, image, K, bbox, config, mask)
     located = None
     if bbox is None and config.locate.enabled and image.ndim == 3:
         located = locate_object(features, image, K, config.locate)
@@ -173,11 +179,11 @@ class Estimator:
         return cls(model, repos, config, index)
 
     def estimate(self, image: np.ndarray, K: np.ndarray, bbox: Box | None = None,
-                 object_id: str | None = None) -> PoseResult:
+                 object_id: str | None = None, mask: np.ndarray | None = None) -> PoseResult:
         """The pose in one photo (H, W, 3) uint8 RGB with intrinsics K (3, 3), pixels; of
         `object_id` only, or of the best-matching object of the repository. bbox (x0, y0,
-        x1, y1) is the object's box where a detector gives one; without it the object is
-        located first."""
+        x1, y1) is the object's box where a detector gives one, and mask (H, W) bool its
+        mask where it gives one (MaskConfig); without either the object is located first."""
         if not self.repos:
             raise EstimateError("the repository holds no objects; run `rgb2cad export`")
         if object_id is None:
@@ -189,4 +195,5 @@ class Estimator:
                                 f"{', '.join(sorted(self.repos)[:10])}")
         with self._blas.limit(limits=1):
             return estimate_image(self.model, image, np.asarray(K, dtype=np.float64), repos,
-                                  bbox, self.config, self.outlines, self.index, self.workers)
+                                  bbox, self.config, self.outlines, self.index, self.workers,
+                                  None if mask is None else np.asarray(mask, dtype=bool))

@@ -105,15 +105,49 @@ def check_box(bbox: Box | None, width: int | None = None, height: int | None = N
                             f"the {width}x{height} image")
 
 
+def mask_coverage(mask: np.ndarray, crop_from_image: np.ndarray, size: int,
+                  cells: int) -> np.ndarray:
+    """(cells, cells) the share of each cell of the size px crop that a mask (H, W) bool of
+    the image covers."""
+    crop = warp(mask.astype(np.float32), crop_from_image, size, nearest=False)
+    stride = size // cells
+    return crop.reshape(cells, stride, cells, stride).mean(axis=(1, 3))
+
+
+def _masked(prob: torch.Tensor, coverage: np.ndarray, config: EstimateConfig
+            ) -> tuple[torch.Tensor, np.ndarray]:
+    """The keypoint scores (h, w) to choose keypoints by (off the mask grown by a cell: -1,
+    never chosen, with MaskConfig.keypoints_inside) and the map the fits compare
+    silhouettes against (MaskConfig.weight)."""
+    weight = config.mask.weight
+    network = prob.cpu().numpy()
+    if config.mask.combine == "max":
+        fit_map = np.maximum(weight * coverage, network).astype(np.float32)
+    else:
+        fit_map = (weight * coverage + (1 - weight) * network).astype(np.float32)
+    if not config.mask.keypoints_inside:
+        return prob, fit_map
+    grown = cv2.dilate((coverage > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    if not grown.any():
+        return prob, fit_map
+    inside = torch.as_tensor(grown, device=prob.device)
+    return torch.where(inside, prob, torch.full_like(prob, -1.0)), fit_map
+
+
 @torch.no_grad()
 def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
-                   bbox: Box | None, config: EstimateConfig) -> PhotoFeatures:
+                   bbox: Box | None, config: EstimateConfig,
+                   mask: np.ndarray | None = None) -> PhotoFeatures:
     """Keypoints of a photo (H, W, 3) uint8 through the photo branch, or of a depth map
     (H, W) float through the depth branch (the depth-to-depth upper bound), in the crop
-    around bbox (or of the whole image)."""
+    around bbox (or of the whole image); with the object's mask (H, W) bool from a detector,
+    the fits' map and the keypoints follow it too (MaskConfig)."""
     start = time.perf_counter()
     h, w = image.shape[:2]
     check_box(bbox, w, h)
+    if mask is not None and mask.shape != (h, w):
+        raise EstimateError(f"the mask is {mask.shape[1]}x{mask.shape[0]} px, the image "
+                            f"{w}x{h}: give the detector's mask of this image")
     crop_from_image = crop_matrix(w, h, bbox, config.size, config.margin)
     is_depth = image.ndim == 2
     crop = warp(image, crop_from_image, config.size, nearest=is_depth)
@@ -127,8 +161,15 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
         x = encode_rgb(torch.as_tensor(crop, device=device)[None])
     out = net(x)
     matching = config.matching
+    prob_map = out["prob"][0]
+    choose_by = prob_map
+    if mask is not None and config.mask.weight > 0:
+        coverage = mask_coverage(mask, crop_from_image, config.size, prob_map.shape[-1])
+        choose_by, fit_map = _masked(prob_map, coverage, config)
+        prob_map = torch.as_tensor(fit_map, device=prob_map.device)
     prob = out["prob"][0].flatten()
-    top = prob.topk(min(matching.keypoints, prob.numel())).indices
+    chosen = choose_by.flatten()
+    top = chosen.topk(min(matching.keypoints, int((chosen >= 0).sum()))).indices
     confident = top[prob[top] >= matching.min_score]
     if len(confident) >= 2 * matching.min_inliers:  # else keep the top ones regardless
         top = confident
@@ -143,7 +184,7 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     global_desc = torch.nn.functional.normalize(feats, dim=0).cpu().numpy()
     return PhotoFeatures(uv, desc, prob[top].cpu().numpy(), global_desc,
                          stride / crop_from_image[0, 0], time.perf_counter() - start,
-                         out["prob"][0].cpu().numpy(), crop_from_image @ K, config.size,
+                         prob_map.cpu().numpy(), crop_from_image @ K, config.size,
                          # (h, w, D) in memory order: the fits read it as (h * w, D).
                          out["desc"][0].permute(1, 2, 0).contiguous().cpu().numpy(),
                          crop=None if is_depth else crop, box=_box_in_crop(bbox, crop_from_image),

@@ -53,6 +53,16 @@ class PoseResult:
     # How far the photo's evidence for the pose rises above chance, 0..1 (scoring.presence;
     # what --min-score tests); None where it was not measured (a depth map, no verify).
     evidence: float | None = None
+    # With a detector's output (estimate --detections): which of the photo's detections,
+    # best score first, and its score.
+    detection: int | None = None
+    detection_score: float | None = None
+
+    @property
+    def key(self) -> str:
+        """What a batch knows this result by: the image, and the detection where there is
+        one (record_key of its record)."""
+        return record_key(self.to_json())
 
     @classmethod
     def failure(cls, image: str, reason: str) -> PoseResult:
@@ -62,6 +72,8 @@ class PoseResult:
     def to_json(self) -> dict:
         """The JSON-ready record (docs/formats.md)."""
         record = {} if self.image is None else {"image": self.image}
+        if self.detection is not None:
+            record.update(detection=self.detection, detection_score=self.detection_score)
         if self.object_id is None:
             return {**record, "ok": self.ok, "reason": self.reason}
         record.update({
@@ -80,6 +92,13 @@ class PoseResult:
 
 
 RESULT_SUFFIXES = (".json", ".h5", ".hdf5")
+
+
+def record_key(record: dict) -> str:
+    """`image`, or `image#detection` for a record of one of the image's detections."""
+    detection = record.get("detection")
+    image = record.get("image") or ""
+    return image if detection is None or detection < 0 else f"{image}#{detection}"
 
 
 def check_results_path(path: Path) -> None:
@@ -111,13 +130,13 @@ def append_journal(path: Path, record: dict) -> None:
 
 
 def read_finished(path: Path) -> dict[str, dict]:
-    """{image: record} of the results file `path` (a finished batch's) and of its journal
-    (a killed one's); a line cut by the kill ends the journal. Where an image is in both,
-    the journal's is the later."""
+    """{record_key: record} of the results file `path` (a finished batch's) and of its
+    journal (a killed one's); a line cut by the kill ends the journal. Where an image (or
+    detection) is in both, the journal's is the later."""
     path = Path(path)
     found: dict[str, dict] = {}
     if path.is_file():
-        found.update((r["image"], r) for r in _read_records(path) if r.get("image"))
+        found.update((record_key(r), r) for r in _read_records(path) if r.get("image"))
     journal = journal_path(path)
     if journal.is_file():
         for line in journal.read_text().splitlines():
@@ -126,7 +145,7 @@ def read_finished(path: Path) -> dict[str, dict]:
             except ValueError:
                 break
             if record.get("image"):
-                found[record["image"]] = record
+                found[record_key(record)] = record
     return found
 
 
@@ -148,6 +167,9 @@ def _read_records(path: Path) -> list[dict]:
         for k in range(len(f["image"])):
             row = {"image": f["image"][k].decode(), "ok": bool(f["ok"][k]),
                    "reason": f["reason"][k].decode()}
+            if "detection" in f and f["detection"][k] >= 0:
+                row.update(detection=int(f["detection"][k]),
+                           detection_score=float(f["detection_score"][k]))
             object_id = f["object_id"][k].decode()
             if object_id:
                 row.update({"object_id": object_id, "R": f["R"][k].tolist(),
@@ -195,6 +217,12 @@ def write_records(path: Path, records: list[dict]) -> None:
             [np.nan if r.get("evidence") is None else r["evidence"] for r in records],
             dtype=np.float64))
         f.create_dataset("reason", data=[r.get("reason", "") for r in records], dtype=text)
+        f.create_dataset("detection", data=np.array(
+            [-1 if r.get("detection") is None else r["detection"] for r in records],
+            dtype=np.int64))
+        f.create_dataset("detection_score", data=np.array(
+            [np.nan if r.get("detection_score") is None else r["detection_score"]
+             for r in records], dtype=np.float64))
         f.create_dataset("located_bbox", data=np.array(
             [r.get("located_bbox", [np.nan] * 4) for r in records], dtype=np.float64)
             .reshape(n, 4))

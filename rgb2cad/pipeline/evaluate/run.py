@@ -11,11 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from rgb2cad.cache.repository import ObjectRepository
-from rgb2cad.geometry.metrics import FAILED, pose_errors
+from rgb2cad.geometry.metrics import FAILED, pose_errors, translation_errors
 from rgb2cad.images import InputError
 from rgb2cad.model.checkpoint import LoadedModel
 from rgb2cad.pipeline.datasets import Instance
 from rgb2cad.pipeline.estimate import EstimateConfig, Estimator, photo_features
+from rgb2cad.pipeline.estimate.detections import decode_rle
 
 log = logging.getLogger(__name__)
 METHODS = ("ours", "template", "random")
@@ -34,6 +35,9 @@ class InstanceResult:
     reason: str = ""
     fit: float | None = None  # ours: how well the pose fits the photo (PoseResult.fit)
     evidence: float | None = None  # ours: its evidence above chance (PoseResult.evidence)
+    # The BOP CSV's confidence, which ranks an image's estimates of one object: the
+    # detection's score times ours' evidence (or fit); None where there is no pose.
+    score: float | None = None
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -59,7 +63,9 @@ def estimate_instance(method: str, estimator: Estimator, image: np.ndarray, inst
     repo = estimator.repos[inst.object_id]
     pose, fit, evidence = np.eye(4), None, None
     if method == "ours":
-        found = estimator.estimate(image, inst.K, inst.bbox, inst.object_id)
+        segmentation = inst.key.get("segmentation")  # a detection's mask (evaluate.bop)
+        mask = decode_rle(segmentation) if segmentation else None
+        found = estimator.estimate(image, inst.K, inst.bbox, inst.object_id, mask)
         pose = found.cam_from_obj.copy()
         ok, inliers, kps, reason = found.ok, found.inliers, found.inlier_pixels, found.reason
         fit, evidence = found.fit, found.evidence
@@ -73,10 +79,14 @@ def estimate_instance(method: str, estimator: Estimator, image: np.ndarray, inst
         pose[:3, 3] = translation_from_box(inst.K, inst.bbox, repo.size)
         ok, inliers, kps, reason = True, 0, None, ""
     seconds = time.perf_counter() - start
-    errors = (pose_errors(pose[:3, :3], inst.cam_from_obj[:3, :3], repo.up_axis,
-                          inst.symmetries) if ok else FAILED)
+    errors = ({**pose_errors(pose[:3, :3], inst.cam_from_obj[:3, :3], repo.up_axis,
+                             inst.symmetries),
+               **translation_errors(pose[:3, 3], inst.cam_from_obj[:3, 3])} if ok else FAILED)
+    support = evidence if evidence is not None else (fit if fit is not None else 1.0)
+    posed = method != "ours" or found.object_id is not None
+    score = inst.key.get("det_score", 1.0) * max(support, 1e-6) if posed else None
     return InstanceResult(inst, method, ok, pose, errors, seconds, inliers, kps, reason, fit,
-                          evidence)
+                          evidence, score)
 
 
 def _by_image(instances: list[Instance], modality: str) -> list[list[Instance]]:

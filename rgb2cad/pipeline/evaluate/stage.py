@@ -11,9 +11,10 @@ from rgb2cad.cache.repository import read_repository
 from rgb2cad.model.checkpoint import load_model
 from rgb2cad.pipeline.datasets import DatasetError, load_dataset, select_instances
 from rgb2cad.pipeline.estimate import EstimateConfig
+from rgb2cad.pipeline.evaluate.bop import BopProtocol
 from rgb2cad.pipeline.evaluate.report import write_report
 from rgb2cad.pipeline.evaluate.run import METHODS, run_evaluation
-from rgb2cad.pipeline.evaluate.tables import markdown_table, tables, write_outputs
+from rgb2cad.pipeline.evaluate.tables import bop_table, markdown_table, tables, write_outputs
 
 
 @dataclass(frozen=True)
@@ -30,14 +31,21 @@ class EvaluateConfig:
     ray: str | None = None  # "auto" or a Ray cluster's address: the workers are Ray actors
     ray_cpus: int = 1  # CPUs each Ray actor declares (torch's threads)
     report_title: str = "rgb2cad evaluation"
+    # BOP's protocol (pipeline.evaluate.bop): a target list estimates exactly its targets,
+    # from a detector's output where `detections` names one, else from the annotated boxes,
+    # and adds AR_MSSD and AR_MSPD to the tables. min_visib does not apply then.
+    targets: str | None = None
+    detections: str | None = None
 
 
 @dataclass
 class EvaluateSummary:
     tables: dict  # {method: {group: summary, ..., "overall": summary}} (evaluate.tables)
-    markdown: str  # the paper's table
+    markdown: str  # the paper's table (and BOP's, with targets)
     instances: int  # evaluated per method
     report: Path | None = None  # the HTML page, where one was asked for
+    # With targets: {method: {object: {targets, ar_mssd, ar_mspd, ar_mean}, "overall": ...}}
+    bop: dict | None = None
 
 
 def evaluate(dataset_spec: str, run_dir: Path, repo_path: Path, out_dir: Path,
@@ -49,11 +57,16 @@ def evaluate(dataset_spec: str, run_dir: Path, repo_path: Path, out_dir: Path,
     bop_<method>.csv and config.json into out_dir, and with report_dir an HTML page with
     every overlay (and `extra_images`, {caption: file in report_dir}). Raises DatasetError
     for a data set with no instances."""
-    instances, _ = load_dataset(dataset_spec)
-    instances = select_instances(instances, config.min_visib, config.every)
+    every_instance, models = load_dataset(dataset_spec)
+    if config.targets is not None:
+        protocol = BopProtocol.load(dataset_spec, every_instance, models, config)
+        instances = protocol.requests
+    else:
+        protocol = None
+        instances = select_instances(every_instance, config.min_visib, config.every)
     if not instances:
         raise DatasetError(f"{dataset_spec}: no annotated instances found (or none left by "
-                           "--min-visib and --every)")
+                           "--min-visib, --every or the targets)")
     model = load_model(run_dir, config.device)
     repos = read_repository(repo_path)
     results = run_evaluation(instances, repos, model, config.methods, config.estimate,
@@ -61,8 +74,9 @@ def evaluate(dataset_spec: str, run_dir: Path, repo_path: Path, out_dir: Path,
                              workers=config.workers, ray=config.ray,
                              ray_cpus=config.ray_cpus)
     summary = tables(results, config.group_by)
+    bop = None if protocol is None else {m: protocol.scores(rows) for m, rows in results.items()}
     out_dir = Path(out_dir)
-    write_outputs(out_dir, results, summary)
+    write_outputs(out_dir, results, summary, bop)
     write_text_atomic(out_dir / "config.json", json.dumps(
         {"dataset": dataset_spec, "model": str(run_dir), "repository": str(repo_path),
          "evaluate": {k: v for k, v in vars(config).items() if k != "estimate"},
@@ -71,5 +85,5 @@ def evaluate(dataset_spec: str, run_dir: Path, repo_path: Path, out_dir: Path,
     if report_dir is not None:
         page = write_report(report_dir, summary, results, repos, title=config.report_title,
                             extra_images=extra_images or {})
-    return EvaluateSummary(summary, markdown_table(summary),
-                           len(next(iter(results.values()), [])), page)
+    markdown = markdown_table(summary) + ("" if bop is None else "\n" + bop_table(bop))
+    return EvaluateSummary(summary, markdown, len(next(iter(results.values()), [])), page, bop)
