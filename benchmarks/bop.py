@@ -18,19 +18,12 @@ than half) and the seconds per photo. No photo's pose, box or mask reaches train
 
 from __future__ import annotations
 
-import argparse
-import json
-import logging
 import time
-from pathlib import Path
 
 import numpy as np
-from real import SHARED, prepare
+from real import flow_parser, prepared
 
-from rgb2cad.cache.repository import read_repository
 from rgb2cad.geometry.metrics import summarize
-from rgb2cad.model.checkpoint import load_model
-from rgb2cad.pipeline.datasets import load_bop
 from rgb2cad.pipeline.estimate import EstimateConfig
 from rgb2cad.pipeline.evaluate import EvaluateConfig
 from rgb2cad.pipeline.evaluate.bop import BopProtocol
@@ -57,25 +50,10 @@ def _row_line(condition: str, method: str, rows: list, bop: dict, seconds: float
 def main() -> None:
     from rgb2cad.pipeline.evaluate import run_evaluation
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, default=SHARED)
-    parser.add_argument("--out", type=Path, default=Path("real-bench"))
-    parser.add_argument("--steps", type=int, default=700)
-    parser.add_argument("--rgbd-views", type=int, default=40)
-    parser.add_argument("--every", type=int, default=1)
-    parser.add_argument("--workers", type=int, default=2)
+    parser = flow_parser(__doc__.splitlines()[0], every=1)
     parser.add_argument("--condition", action="append", choices=CONDITIONS)
-    parser.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=True)
-    parser.add_argument("--variant", action="append", default=[],
-                        help="NAME=JSON of EstimateConfig.replace overrides: an `ours` row of "
-                             "each condition with them (repeatable)")
     args = parser.parse_args()
-    logging.basicConfig(level=logging.ERROR)
-    seconds = prepare(args.data, args.out, args.steps, args.rgbd_views)
-    print(f"{args.data}: render {seconds['render']:.0f} s, train {seconds['train']:.0f} s "
-          f"({args.steps} steps), export {seconds['export']:.0f} s")
-    repos, model = read_repository(args.out / "repository.h5"), load_model(args.out / "run")
-    instances, models = load_bop(args.data)
+    repos, model, instances, models, variants = prepared(args)
     detections = next(iter(sorted((args.data / "detections").glob("*.json"))))
     lines = ["| condition | method | targets | AR_MSSD | AR_MSPD | mean | Acc_pi/6 >= 0.5 "
              "| Acc_pi/6 >= 0.1 | t err (mm) | depth err | s / photo |",
@@ -86,8 +64,6 @@ def main() -> None:
                                 str(detections), every=args.every)
         protocol = BopProtocol.load(f"bop:{args.data}", instances, models, config)
         base = NO_MASK if condition == "boxes" else {}
-        variants = [("ours", {})] + [(name, json.loads(text or "{}")) for name, _, text in
-                                     (v.partition("=") for v in args.variant)]
         for name, overrides in variants:
             estimate = EstimateConfig().replace(**{**base, **overrides})
             methods = ("ours", "template") if args.baselines and name == "ours" \

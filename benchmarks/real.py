@@ -54,27 +54,43 @@ def prepare(data: Path, out: Path, steps: int, rgbd_views: int) -> dict[str, flo
     return seconds
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def flow_parser(description: str, every: int) -> argparse.ArgumentParser:
+    """The options of the README's flow on a real set and of its evaluation, which
+    benchmarks/bop.py shares."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--data", type=Path, default=SHARED)
     parser.add_argument("--out", type=Path, default=Path("real-bench"))
     parser.add_argument("--steps", type=int, default=700)
     parser.add_argument("--rgbd-views", type=int, default=40)
-    parser.add_argument("--every", type=int, default=2)
+    parser.add_argument("--every", type=int, default=every)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--visib", type=float, nargs="+", default=[0.5, 0.1])
     parser.add_argument("--variant", action="append", default=[],
-                        help="NAME=JSON of EstimateConfig.replace overrides (repeatable)")
+                        help="NAME=JSON of EstimateConfig.replace overrides: an `ours` row "
+                             "set with them (repeatable)")
     parser.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=True)
-    args = parser.parse_args()
+    return parser
+
+
+def prepared(args) -> tuple:
+    """The flow of flow_parser's args run (or reused) and loaded: the repositories, the
+    model, the data set's instances and models folder, and the variants [(name, overrides)],
+    plain `ours` first."""
     logging.basicConfig(level=logging.ERROR)
     seconds = prepare(args.data, args.out, args.steps, args.rgbd_views)
     print(f"{args.data}: render {seconds['render']:.0f} s, train {seconds['train']:.0f} s "
           f"({args.steps} steps), export {seconds['export']:.0f} s")
     repos, model = read_repository(args.out / "repository.h5"), load_model(args.out / "run")
-    instances, _ = load_bop(args.data)
+    instances, models = load_bop(args.data)
     variants = [("ours", {})] + [(name, json.loads(text or "{}")) for name, _, text in
                                  (v.partition("=") for v in args.variant)]
+    return repos, model, instances, models, variants
+
+
+def main() -> None:
+    parser = flow_parser(__doc__.splitlines()[0], every=2)
+    parser.add_argument("--visib", type=float, nargs="+", default=[0.5, 0.1])
+    args = parser.parse_args()
+    repos, model, instances, _, variants = prepared(args)
     for visib in args.visib:
         chosen = select_instances(instances, visib, args.every)
         summary = {}

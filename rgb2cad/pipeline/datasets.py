@@ -70,13 +70,16 @@ def bbox_of_projection(vertices: np.ndarray, K: np.ndarray, cam_from_obj: np.nda
     return (float(x0), float(y0), float(x1), float(y1)) if x1 > x0 and y1 > y0 else None
 
 
-def _read_json(path: Path):
+def read_json(path: Path, what: str = ""):
+    """A data set's JSON file; DatasetError naming it where it is missing or not JSON (and
+    `what` it should hold, where given)."""
+    expected = f"; expected {what}" if what else ""
     try:
         return json.loads(Path(path).read_text())
     except FileNotFoundError:
-        raise DatasetError(f"{path}: missing") from None
+        raise DatasetError(f"{path}: missing{f' ({what})' if what else ''}") from None
     except ValueError as exc:
-        raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+        raise DatasetError(f"{path}: not valid JSON ({exc}){expected}") from None
 
 
 def load_bop(root: Path, split: str = "test") -> tuple[list[Instance], Path]:
@@ -92,10 +95,10 @@ def load_bop(root: Path, split: str = "test") -> tuple[list[Instance], Path]:
     vertex_cache: dict[int, np.ndarray] = {}
     symmetries = _bop_symmetries(models / "models_info.json")
     for scene in sorted(p for p in split_dir.iterdir() if p.is_dir()):
-        cameras = _read_json(scene / "scene_camera.json")
-        gts = _read_json(scene / "scene_gt.json")
+        cameras = read_json(scene / "scene_camera.json")
+        gts = read_json(scene / "scene_gt.json")
         info_path = scene / "scene_gt_info.json"
-        infos = _read_json(info_path) if info_path.is_file() else {}
+        infos = read_json(info_path) if info_path.is_file() else {}
         for im_key, gt_list in sorted(gts.items(), key=lambda kv: int(kv[0])):
             im_id = int(im_key)
             image = next((p for p in (scene / "rgb" / f"{im_id:06d}.png",
@@ -150,7 +153,7 @@ def _bop_symmetries(path: Path) -> dict[int, np.ndarray]:
     if not path.is_file():
         return {}
     found = {}
-    for obj_id, info in _read_json(path).items():
+    for obj_id, info in read_json(path).items():
         discrete, continuous = info.get("symmetries_discrete"), info.get("symmetries_continuous")
         if discrete or continuous:
             found[int(obj_id)] = symmetry_rotations(discrete, continuous)
@@ -196,7 +199,7 @@ def load_pix3d(root: Path, categories: list[str] | None = None,
     """Instances of Pix3D (pix3d.json beside img/, mask/, model/) and the CAD folder model/.
     With clean_only, as in the paper's protocol: untruncated, unoccluded images only."""
     root = Path(root)
-    entries = _read_json(root / "pix3d.json")
+    entries = read_json(root / "pix3d.json")
     instances = []
     for e in entries:
         if categories and e.get("category") not in categories:
@@ -268,7 +271,7 @@ def load_views(root: Path) -> list[Instance]:
     bbox [x0, y0, x1, y1]}."""
     root = Path(root)
     instances = []
-    for i, r in enumerate(_read_json(root / VIEWS_NAME)):
+    for i, r in enumerate(read_json(root / VIEWS_NAME)):
         try:
             instances.append(Instance(root / r["image"] if r.get("image") else None,
                                       str(r["object_id"]),

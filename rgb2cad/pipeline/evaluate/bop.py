@@ -12,7 +12,6 @@ depth, which the development sets here lack.
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -25,21 +24,12 @@ from rgb2cad.geometry.bop_metrics import (
     mssd,
     symmetry_transforms,
 )
-from rgb2cad.pipeline.datasets import DatasetError, Instance
-
-
-def _read(path: Path, what: str):
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: missing ({what})") from None
-    except ValueError as exc:
-        raise DatasetError(f"{path}: not valid JSON ({exc}); expected {what}") from None
+from rgb2cad.pipeline.datasets import DatasetError, Instance, read_json
 
 
 def read_targets(path: Path) -> list[dict]:
     """The targets [{scene_id, im_id, obj_id, inst_count}, ...] of a BOP target list."""
-    targets = _read(path, "a BOP target list")
+    targets = read_json(path, "a BOP target list")
     try:
         return [{k: int(t[k]) for k in ("scene_id", "im_id", "obj_id", "inst_count")}
                 for t in targets]
@@ -55,7 +45,7 @@ def read_detections(path: Path) -> dict[tuple[int, int, int], list[dict]]:
     segmentation undecoded (estimate.detections.decode_rle) and gains `box` (x0, y0, x1,
     y1)."""
     found: dict[tuple[int, int, int], list[dict]] = {}
-    for d in _read(path, "BOP detections"):
+    for d in read_json(path, "BOP detections"):
         try:
             x, y, w, h = (float(v) for v in d["bbox"])
             key = (int(d["scene_id"]), int(d["image_id"]), int(d["category_id"]))
@@ -122,7 +112,7 @@ def model_geometry(models_dir: Path, obj_ids: set[int]) -> dict[int, ModelGeomet
     """The objects' ModelGeometry from models_dir (obj_NNNNNN.ply and models_info.json)."""
     from rgb2cad.pipeline.meshes import load_mesh
 
-    info = _read(Path(models_dir) / "models_info.json", "the models' diameters")
+    info = read_json(Path(models_dir) / "models_info.json", "the models' diameters")
     found = {}
     for obj_id in sorted(obj_ids):
         entry = info.get(str(obj_id))
