@@ -21,13 +21,14 @@ def _square(half: float, z: float):
 def test_a_square_covers_the_cells_it_projects_onto():
     # 64 px image, 4 x 4 cells of 16 px, rastered at 32 x 32 (2 px a sample); f = 64, centre
     # 31.5: the square of half side 0.2 at z = 1 spans pixels 31.5 +- 12.8 = [18.7, 44.3]:
-    # samples 10..21 have their centres inside, 6 of the 8 of cells 1 and 2 per axis. OpenCV
-    # marks the samples within half a sample of its edges: one more per side at most.
+    # samples 10..21 have their centres inside, 6 of the 8 of cells 1 and 2 per axis, and
+    # only those are marked (none grown beyond the edges, none lost on the diagonal the two
+    # triangles share).
     K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
     v, f, pose = _square(0.2, 1.0)
     cells = silhouette_cells(v, f, K, pose, 64, 4)
     inner = cells[1:3, 1:3]
-    assert (inner >= (6 / 8) ** 2).all() and (inner <= (7 / 8) ** 2).all()
+    assert np.array_equal(inner, np.full((2, 2), (6 / 8) ** 2))
     cells[1:3, 1:3] = 0
     assert cells.max() == 0
 
@@ -48,13 +49,13 @@ def test_behind_the_camera_or_no_mesh_is_empty():
 
 
 def test_the_raster_is_the_cells_before_pooling():
-    # The same square on a 32 x 32 raster of the 64 px image: samples 10..21 (and at most one
-    # more a side, as above), pooled 8 x 8 into the 4 x 4 cells.
+    # The same square on a 32 x 32 raster of the 64 px image: samples 10..21, pooled 8 x 8
+    # into the 4 x 4 cells.
     K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
     v, f, pose = _square(0.2, 1.0)
     raster = silhouette_raster(v, f, K, pose, 64, 32)
     rows = np.flatnonzero(raster.any(axis=1))
-    assert raster.shape == (32, 32) and 9 <= rows[0] <= 10 and 21 <= rows[-1] <= 22
+    assert raster.shape == (32, 32) and rows[0] == 10 and rows[-1] == 21
     assert np.array_equal(cell_coverage(raster, 4), silhouette_cells(v, f, K, pose, 64, 4))
     assert cell_coverage(np.ones((8, 8), bool), 2).tolist() == [[1.0, 1.0], [1.0, 1.0]]
 

@@ -16,6 +16,13 @@ import math
 import numpy as np
 from numba import njit
 
+# How far outside a face a pixel centre may lie and still be marked by a silhouette, px:
+# enough that a centre on an edge two faces share is marked (no crack along it), far less
+# than the half pixel that would grow every silhouette by half a pixel of its raster (one
+# pixel of a 256 px crop at the fits' 128 px), which biased the fits, placements and region
+# agreement towards smaller, that is farther, poses (docs/method.md).
+SILHOUETTE_GROW_PX = 1e-6
+
 
 @njit(cache=True, nogil=True)
 def _span(lo: float, hi: float, n: int) -> tuple[int, int]:
@@ -269,7 +276,7 @@ def silhouette_box_of(pose: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
     box = (side, -1, side, -1)
     if min_depth(vertices, pose) > 0:
         uv, z = project_vertices(vertices, K, pose)
-        box = fill_mesh(uv, z, faces, mask, 0.5, front_sign)
+        box = fill_mesh(uv, z, faces, mask, SILHOUETTE_GROW_PX, front_sign)
     return mask, box
 
 

@@ -7,6 +7,7 @@ import numpy as np
 
 from rgb2cad.geometry.crop import scale_crop_matrix
 from rgb2cad.geometry.raster_kernels import (
+    SILHOUETTE_GROW_PX,
     block_means,
     block_means_in_box,
     fill_mesh,
@@ -42,10 +43,11 @@ def silhouette_mask(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
                     cam_from_obj: np.ndarray, height: int, width: int,
                     winding: int = 0) -> np.ndarray:
     """Binary mask (H, W) of a mesh (V, 3), (F, 3) projected at a pose; triangles with a
-    vertex behind the camera are dropped. A pixel is marked where its centre lies within
-    half a pixel of a triangle (raster_kernels.fill_mesh), about the pixels that the
-    triangle touches: a triangle smaller than a pixel still marks one. winding (mesh_winding)
-    1 or -1 draws the front faces of a closed mesh only, which cover the same pixels."""
+    vertex behind the camera are dropped. A pixel is marked where its centre lies inside a
+    triangle or on its edges (raster_kernels.fill_mesh, SILHOUETTE_GROW_PX): the mask's
+    area is the projection's, without the half pixel a side that marking every pixel a
+    triangle touches would add. winding (mesh_winding) 1 or -1 draws the front faces of a
+    closed mesh only, which cover the same pixels."""
     mask = np.zeros((height, width), np.uint8)
     if len(faces) == 0:
         return mask.astype(bool)
@@ -54,7 +56,8 @@ def silhouette_mask(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
                              np.ascontiguousarray(cam_from_obj, dtype=np.float64))
     # Seen from the camera (x right, y down) a front face of a counter-clockwise-wound mesh
     # has a negative signed image area.
-    fill_mesh(uv, z, np.ascontiguousarray(faces, dtype=np.int64), mask, 0.5, -int(winding))
+    fill_mesh(uv, z, np.ascontiguousarray(faces, dtype=np.int64), mask, SILHOUETTE_GROW_PX,
+              -int(winding))
     return mask.astype(bool)
 
 
@@ -63,9 +66,9 @@ def silhouette_raster(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
                       winding: int = 0) -> np.ndarray:
     """Binary mask (side, side) of the mesh at a pose in the square image of side image_size
     px with intrinsics K (3, 3), drawn at side px (OpenCV pixel centres); all False if a vertex
-    lies behind the camera or there is no mesh. Pixels whose centres lie within half a pixel
-    of the mesh are marked, so silhouettes grow by about half a pixel. winding as
-    silhouette_mask's."""
+    lies behind the camera or there is no mesh. The pixels whose centres lie inside the mesh
+    (or on its edges: raster_kernels.SILHOUETTE_GROW_PX) are marked, so that a silhouette's
+    area is the mesh's, unbiased. winding as silhouette_mask's."""
     return _drawn(vertices, faces, K, cam_from_obj, image_size, side, winding)[0].astype(bool)
 
 
