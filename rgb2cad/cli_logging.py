@@ -37,12 +37,11 @@ def click_error(exc: Exception, command: str, expected: tuple) -> Exception:
     errors.describe_unexpected's, the traceback logged at debug level (`-v`)."""
     import click
 
-    from rgb2cad.errors import describe_unexpected
+    from rgb2cad.errors import one_line
 
     if isinstance(exc, click.exceptions.Exit | click.ClickException | click.Abort):
         return exc
     if isinstance(exc, expected):
-        return click.ClickException(exc.args[0] if isinstance(exc, KeyError) else str(exc))
+        return click.ClickException(one_line(exc, "", expected, command))
     logging.getLogger("rgb2cad").debug("%s failed", command, exc_info=True)
-    return click.ClickException(describe_unexpected(exc, command) +
-                                f" (`rgb2cad -v {command}` logs the traceback)")
+    return click.ClickException(one_line(exc, command, expected, command))

@@ -21,6 +21,16 @@ def fix_for(exc: BaseException) -> str:
     return ""
 
 
+def one_line(exc: BaseException, where: str, expected: tuple, command: str) -> str:
+    """The line an error of `where` ends with: an expected error's own message (the stages'
+    name the file and the fix; a KeyError's is its argument), else describe_unexpected's
+    with how to see the traceback (`rgb2cad -v COMMAND`)."""
+    if isinstance(exc, expected):
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+        return f"{where}: {' '.join(str(message).split())}" if where else str(message)
+    return describe_unexpected(exc, where) + f" (`rgb2cad -v {command}` logs the traceback)"
+
+
 def describe_unexpected(exc: BaseException, where: str = "") -> str:
     """'WHERE: unexpected Kind: message; fix: ...' in one line (the message's own newlines
     folded), for a log line or a command's error."""

@@ -18,8 +18,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from rgb2cad.errors import describe_unexpected
-from rgb2cad.images import InputError
+from rgb2cad.errors import one_line
 from rgb2cad.model.checkpoint import MODEL_NAME, load_model
 from rgb2cad.model.network import NetworkConfig
 from rgb2cad.model.plots import plot_losses
@@ -48,14 +47,11 @@ def _stage(number: int) -> Iterator[None]:
     where = f"demo stage {number}/{len(STAGES)} ({STAGES[number - 1]})"
     try:
         yield
-    except (InputError, ValueError, RuntimeError, FileNotFoundError) as exc:
-        log.debug("%s failed", where, exc_info=True)
-        # The stages' own errors already name the file and the fix.
-        raise DemoError(f"{where} failed: {' '.join(str(exc).split())}") from exc
     except Exception as exc:
         log.debug("%s failed", where, exc_info=True)
-        raise DemoError(describe_unexpected(exc, f"{where} failed") +
-                        " (`rgb2cad -v demo` shows the traceback)") from exc
+        # The stages' own errors (InputError is a ValueError) name the file and the fix.
+        raise DemoError(one_line(exc, f"{where} failed", (ValueError, RuntimeError,
+                                                          FileNotFoundError), "demo")) from exc
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from rgb2cad.pipeline.estimate.result import (
     PoseResult,
     append_journal,
     check_results_path,
+    estimate_key,
     journal_path,
     read_finished,
     write_records,
@@ -55,7 +56,7 @@ class _Job:
 
     @property
     def key(self) -> str:
-        return str(self.path) if self.k is None else f"{self.path}#{self.k}"
+        return estimate_key(str(self.path), self.k)
 
 
 def _jobs(paths: list[Path], bbox: Box | None, detections: Path | None) -> list[_Job]:

@@ -61,8 +61,8 @@ class PoseResult:
     @property
     def key(self) -> str:
         """What a batch knows this result by: the image, and the detection where there is
-        one (record_key of its record)."""
-        return record_key(self.to_json())
+        one (estimate_key)."""
+        return estimate_key(self.image or "", self.detection)
 
     @classmethod
     def failure(cls, image: str, reason: str) -> PoseResult:
@@ -94,11 +94,14 @@ class PoseResult:
 RESULT_SUFFIXES = (".json", ".h5", ".hdf5")
 
 
-def record_key(record: dict) -> str:
-    """`image`, or `image#detection` for a record of one of the image's detections."""
-    detection = record.get("detection")
-    image = record.get("image") or ""
+def estimate_key(image: str, detection: int | None) -> str:
+    """`image`, or `image#detection` for the estimate of one of the image's detections."""
     return image if detection is None or detection < 0 else f"{image}#{detection}"
+
+
+def record_key(record: dict) -> str:
+    """estimate_key of a record (PoseResult.to_json)."""
+    return estimate_key(record.get("image") or "", record.get("detection"))
 
 
 def check_results_path(path: Path) -> None:

@@ -24,7 +24,7 @@ from rgb2cad.geometry.bop_metrics import (
     mssd,
     symmetry_transforms,
 )
-from rgb2cad.pipeline.datasets import DatasetError, Instance, read_json
+from rgb2cad.pipeline.datasets import DatasetError, Instance, read_json, select_instances
 
 
 def read_targets(path: Path) -> list[dict]:
@@ -60,6 +60,21 @@ def read_detections(path: Path) -> dict[tuple[int, int, int], list[dict]]:
     return found
 
 
+def _target(key: dict) -> tuple[int, int, int]:
+    """(scene_id, im_id, obj_id) of an instance's key: the target it belongs to."""
+    return key["scene_id"], key["im_id"], key["obj_id"]
+
+
+def _by_target(instances: list[Instance]) -> dict[tuple[int, int, int], list[Instance]]:
+    """The annotated instances of each image and object, most visible first."""
+    found: dict[tuple[int, int, int], list[Instance]] = {}
+    for inst in instances:
+        found.setdefault(_target(inst.key), []).append(inst)
+    for group in found.values():
+        group.sort(key=lambda i: -i.key.get("visib_fract", 1.0))
+    return found
+
+
 def _box_iou(a, b) -> float:
     w = min(a[2], b[2]) - max(a[0], b[0])
     h = min(a[3], b[3]) - max(a[1], b[1])
@@ -76,14 +91,11 @@ def bop_requests(instances: list[Instance], targets: list[dict],
     the rotation tables only; the BOP scores match on their own) and, in `key`, det_score,
     det_iou (of the two boxes) and the detection's `segmentation`; one from an annotated
     box has det_score 1."""
-    by_key: dict[tuple[int, int, int], list[Instance]] = {}
-    for inst in instances:
-        k = inst.key
-        by_key.setdefault((k["scene_id"], k["im_id"], k["obj_id"]), []).append(inst)
+    by_target = _by_target(instances)
     requests = []
     for t in targets:
-        key = (t["scene_id"], t["im_id"], t["obj_id"])
-        gts = sorted(by_key.get(key, []), key=lambda i: -i.key.get("visib_fract", 1.0))
+        key = _target(t)
+        gts = by_target.get(key, [])
         if not gts:
             continue  # an image the data set does not have (its photos were subsampled)
         if detections is None:
@@ -133,24 +145,19 @@ def bop_scores(rows: list, instances: list[Instance], targets: list[dict],
     one) against the annotated instances of each target; per object too."""
     ests: dict[tuple, list] = {}
     for r in rows:
-        k = r.instance.key
         if r.score is not None:
-            ests.setdefault((k["scene_id"], k["im_id"], k["obj_id"]), []).append(r)
-    gts: dict[tuple, list[Instance]] = {}
-    for inst in instances:
-        k = inst.key
-        gts.setdefault((k["scene_id"], k["im_id"], k["obj_id"]), []).append(inst)
+            ests.setdefault(_target(r.instance.key), []).append(r)
+    gts = _by_target(instances)
     groups: dict[int, dict[str, list]] = {}
     counts: dict[int, int] = {}
     for t in targets:
-        key = (t["scene_id"], t["im_id"], t["obj_id"])
+        key = _target(t)
         # BOP'19 (visib_gt_min -1): the target's inst_count most visible instances are the
         # ground truth that estimates may match; the target list counts those >= 10% visible.
-        truth = sorted(gts.get(key, []), key=lambda i: -i.key.get("visib_fract", 1.0))
-        truth = truth[:t["inst_count"]]
+        truth = gts.get(key, [])[:t["inst_count"]]
         if not truth:
             continue
-        counts[t["obj_id"]] = counts.get(t["obj_id"], 0) + min(t["inst_count"], len(truth))
+        counts[t["obj_id"]] = counts.get(t["obj_id"], 0) + len(truth)
         found = ests.get(key, [])
         if not found:
             continue
@@ -192,15 +199,13 @@ class BopProtocol:
     def load(cls, dataset_spec: str, instances: list[Instance], models: Path | None,
              config) -> BopProtocol:
         """From an EvaluateConfig's targets, detections and every (images kept in the
-        order they first appear, as select_instances does)."""
+        order they first appear, chosen by select_instances)."""
         from rgb2cad.images import image_size
 
         if not dataset_spec.startswith("bop:") or models is None:
             raise DatasetError(f"--targets: {dataset_spec} is not a BOP data set (bop:DIR)")
-        images: dict = {}
-        for inst in instances:
-            images.setdefault((inst.key["scene_id"], inst.key["im_id"]), len(images))
-        kept = {k for k, i in images.items() if i % config.every == 0}
+        kept = {(i.key["scene_id"], i.key["im_id"])
+                for i in select_instances(instances, 0.0, config.every)}
         targets = [t for t in read_targets(Path(config.targets))
                    if (t["scene_id"], t["im_id"]) in kept]
         detections = None if config.detections is None else read_detections(

@@ -14,7 +14,7 @@ from rgb2cad.pipeline.estimate import EstimateConfig
 from rgb2cad.pipeline.evaluate.bop import BopProtocol
 from rgb2cad.pipeline.evaluate.report import write_report
 from rgb2cad.pipeline.evaluate.run import METHODS, run_evaluation
-from rgb2cad.pipeline.evaluate.tables import bop_table, markdown_table, tables, write_outputs
+from rgb2cad.pipeline.evaluate.tables import all_tables, tables, write_outputs
 
 
 @dataclass(frozen=True)
@@ -85,5 +85,5 @@ def evaluate(dataset_spec: str, run_dir: Path, repo_path: Path, out_dir: Path,
     if report_dir is not None:
         page = write_report(report_dir, summary, results, repos, title=config.report_title,
                             extra_images=extra_images or {})
-    markdown = markdown_table(summary) + ("" if bop is None else "\n" + bop_table(bop))
-    return EvaluateSummary(summary, markdown, len(next(iter(results.values()), [])), page, bop)
+    return EvaluateSummary(summary, all_tables(summary, bop),
+                           len(next(iter(results.values()), [])), page, bop)

@@ -46,6 +46,11 @@ def markdown_table(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def all_tables(summary: dict, bop: dict | None) -> str:
+    """The paper's table, and BOP's after it where there are BOP scores (metrics.md)."""
+    return markdown_table(summary) + ("" if bop is None else "\n" + bop_table(bop))
+
+
 def bop_table(bop: dict) -> str:
     """BOP's scores per method and object: targets, AR_MSSD, AR_MSPD and their mean."""
     lines = ["| method | object | targets | AR_MSSD | AR_MSPD | mean |",
@@ -87,8 +92,7 @@ def write_outputs(out_dir: Path, results: dict[str, list[InstanceResult]], summa
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics = summary if bop is None else {**summary, "bop": bop}
     write_text_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=1) + "\n")
-    write_text_atomic(out_dir / "metrics.md", markdown_table(summary)
-                      + ("" if bop is None else "\n" + bop_table(bop)))
+    write_text_atomic(out_dir / "metrics.md", all_tables(summary, bop))
     per_instance = [{"method": m, "image": str(r.instance.image),
                      "object_id": r.instance.object_id, "ok": r.ok, "inliers": r.inliers,
                      "errors": r.errors, "R": r.cam_from_obj[:3, :3].tolist(),
