@@ -35,11 +35,13 @@ from rgb2cad.pipeline.render import RenderConfig, RenderOptions, RGBDConfig, ren
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "lmo-dev"
 
 
-def prepare(data: Path, out: Path, steps: int, rgbd_views: int) -> dict[str, float]:
-    """Render, train and export into out (each skipped where done); seconds per stage."""
+def prepare(models: Path, out: Path, steps: int, rgbd_views: int,
+            render: RenderConfig | None = None) -> dict[str, float]:
+    """Render the CAD folder `models`, train and export into out (each skipped where done);
+    seconds per stage. `render` defaults to RenderConfig()."""
     seconds = {}
     start = time.perf_counter()
-    summary = render_cache(data / "models", out / "cache", RenderConfig(),
+    summary = render_cache(models, out / "cache", render or RenderConfig(),
                            RenderOptions(progress=False), rgbd=RGBDConfig(views=rgbd_views))
     if not summary.ok:
         raise SystemExit(f"rendering failed: {summary.failed}")
@@ -71,19 +73,34 @@ def flow_parser(description: str, every: int) -> argparse.ArgumentParser:
     return parser
 
 
-def prepared(args) -> tuple:
-    """The flow of flow_parser's args run (or reused) and loaded: the repositories, the
-    model, the data set's instances and models folder, and the variants [(name, overrides)],
-    plain `ours` first."""
+def prepared(args, models: str = "models", render: RenderConfig | None = None,
+             load=load_bop) -> tuple:
+    """The flow of flow_parser's args run (or reused) on the data set's CAD folder `models`
+    rendered with `render`, and loaded: the repositories, the model, the data set's
+    instances and models folder (`load`), and the variants [(name, overrides)], plain `ours`
+    first."""
     logging.basicConfig(level=logging.ERROR)
-    seconds = prepare(args.data, args.out, args.steps, args.rgbd_views)
+    seconds = prepare(args.data / models, args.out, args.steps, args.rgbd_views, render)
     print(f"{args.data}: render {seconds['render']:.0f} s, train {seconds['train']:.0f} s "
           f"({args.steps} steps), export {seconds['export']:.0f} s")
     repos, model = read_repository(args.out / "repository.h5"), load_model(args.out / "run")
-    instances, models = load_bop(args.data)
+    instances, models_dir = load(args.data)
     variants = [("ours", {})] + [(name, json.loads(text or "{}")) for name, _, text in
                                  (v.partition("=") for v in args.variant)]
-    return repos, model, instances, models, variants
+    return repos, model, instances, models_dir, variants
+
+
+def run_variants(chosen, repos, model, variants, args):
+    """Per variant (name, its results {method: rows}, seconds an instance): `ours` with the
+    variant's overrides, and for plain `ours` the baselines beside it (args.baselines)."""
+    for name, overrides in variants:
+        start = time.perf_counter()
+        methods = ("ours", "template", "random") if name == "ours" and args.baselines \
+            else ("ours",)
+        results = run_evaluation(chosen, repos, model, methods,
+                                 EstimateConfig().replace(**overrides), progress=True,
+                                 workers=args.workers)
+        yield name, results, (time.perf_counter() - start) / max(len(chosen), 1)
 
 
 def main() -> None:
@@ -94,14 +111,7 @@ def main() -> None:
     for visib in args.visib:
         chosen = select_instances(instances, visib, args.every)
         summary = {}
-        for name, overrides in variants:
-            start = time.perf_counter()
-            methods = ("ours", "template", "random") if name == "ours" and args.baselines \
-                else ("ours",)
-            results = run_evaluation(chosen, repos, model, methods,
-                                     EstimateConfig().replace(**overrides), progress=True,
-                                     workers=args.workers)
-            per = (time.perf_counter() - start) / max(len(chosen), 1)
+        for name, results, per in run_variants(chosen, repos, model, variants, args):
             for method, table in tables(results).items():
                 summary[name if method == "ours" else method] = table
             overall = summary[name]["overall"]

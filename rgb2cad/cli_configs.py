@@ -44,7 +44,8 @@ def evaluate_config(o: dict):
     return EvaluateConfig(methods=tuple(o["methods"]) or METHODS, group_by=o["group_by"],
                           modality=o["modality"], estimate=estimate_config(o),
                           device=o["device"], min_visib=o["min_visib"], every=o["every"],
-                          workers=o["workers"], ray=o["ray"], ray_cpus=o["ray_cpus"],
+                          max_outside=o["max_outside"], workers=o["workers"], ray=o["ray"],
+                          ray_cpus=o["ray_cpus"],
                           targets=o["targets"] and str(o["targets"]),
                           detections=o["detections"] and str(o["detections"]))
 

@@ -295,6 +295,11 @@ EVALUATE_OPTIONS = _stack(
                  show_default=True,
                  help="Only instances at least this visible (BOP's visib_fract; 0.5 for the "
                       "real-photo headline figure, 0.1 as BOP does)."),
+    click.option("--max-outside", type=click.FloatRange(0.0, 1.0), default=1.0,
+                 show_default=True,
+                 help="Only instances whose object, at its annotated pose, lies at most this "
+                      "share outside the photo (0: untruncated; Pix3D leaves truncation "
+                      "unknown outside its clean list)."),
     click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
                  help="Every n-th image of the data set only (a quicker, smaller sample)."),
     click.option("--targets", type=click.Path(dir_okay=False, path_type=Path),

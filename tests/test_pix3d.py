@@ -115,3 +115,27 @@ def test_train_with_pix3d_pairs(fake_pix3d, train_cache, tmp_path):
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     assert all("local_l2_loss" in r for r in log)
     assert list((cache / "pix3d_pairs").glob("*.h5"))
+
+
+def test_truncation_of_the_real_pix3d_photos_from_their_annotations(shared_dir):
+    """What the annotations imply of truncation, which Pix3D leaves unknown outside its clean
+    list: on the real dev photos the share of the model's silhouette outside the photo is 0
+    where PROVENANCE.json measured none, within 0.06 of its figure elsewhere (it rastered
+    with grown pixels, which widens a chair's thin parts), and --max-outside keeps just the
+    photos at or below it."""
+    from rgb2cad.pipeline.datasets import outside_fractions, select_untruncated
+
+    root = shared_dir / "data" / "real" / "pix3d-dev"
+    measured = json.loads((root / "PROVENANCE.json").read_text())["entries"]
+    instances, models = load_pix3d(root)
+    outside = outside_fractions(instances, models)
+    assert len(outside) == len(instances) == 53
+    for inst in instances:
+        expected = measured[inst.key["img"]]["outside_image_frac"]
+        assert outside[inst.image] <= 1e-3 if expected == 0 else \
+            abs(outside[inst.image] - expected) < 0.06, inst.key["img"]
+    truncated = {i.key["img"] for i in instances if outside[i.image] > 0.05}
+    assert {"img/chair/3471.jpeg", "img/chair/3640.jpeg", "img/sofa/0323.jpeg"} <= truncated
+    kept = select_untruncated(instances, models, 0.05)
+    assert {i.key["img"] for i in kept} == {i.key["img"] for i in instances} - truncated
+    assert all(i.key["outside_frac"] <= 0.05 for i in kept)

@@ -138,3 +138,18 @@ def test_a_closed_mesh_draws_the_same_silhouette_and_depth_from_its_front_faces(
         # The wrong winding would draw the far side: the depths tell.
         np.testing.assert_array_equal(depth_map(v, faces, K, pose, 64, 64, winding),
                                       depth_map(v, faces, K, pose, 64, 64))
+
+
+def test_outside_fraction_is_the_share_of_the_silhouette_beyond_the_image():
+    """A square of 24 x 24 px centred in a 64 px image is wholly inside (0); moved 26 px to
+    the right, its right 6 of 24 columns lie beyond the image (0.25); behind the camera
+    none of it is in view (1)."""
+    from rgb2cad.geometry.silhouette import outside_fraction
+
+    K = np.array([[64.0, 0, 31.5], [0, 64.0, 31.5], [0, 0, 1]])
+    v, f, pose = _square(0.1875, 1.0)  # 24 px a side: pixel centres 20..43
+    assert outside_fraction(v, f, K, pose, 64, 64) == 0.0
+    pose[0, 3] = 26 / 64  # centres 46..69: 64..69 outside, 6 of 24 columns
+    assert abs(outside_fraction(v, f, K, pose, 64, 64) - 0.25) < 1e-9
+    v2, f2, behind = _square(0.1875, -1.0)
+    assert outside_fraction(v2, f2, K, behind, 64, 64) == 1.0

@@ -111,3 +111,33 @@ def silhouette_cells(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
 def soft_iou(a: np.ndarray, b: np.ndarray) -> float:
     """sum(min(a, b)) / sum(max(a, b)) of two maps in [0, 1] of one shape; 0 for two empty maps."""
     return float(soft_iou_of(np.atleast_2d(a), np.atleast_2d(b)))
+
+
+def outside_fraction(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
+                     cam_from_obj: np.ndarray, height: int, width: int,
+                     reach: float = 4.0) -> float:
+    """The share of a mesh's (V, 3), (F, 3) silhouette at a pose that lies outside the
+    image (H, W) with intrinsics K (3, 3): a truncated photo's measure (0 where the whole
+    object is in view, 1 where none of it is). The silhouette is drawn on a canvas grown to
+    the projection's box, at most `reach` image sizes on every side; faces with a vertex
+    behind the camera are dropped."""
+    uv, z = project_vertices(np.ascontiguousarray(vertices, dtype=np.float64),
+                             np.ascontiguousarray(K, dtype=np.float64),
+                             np.ascontiguousarray(cam_from_obj, dtype=np.float64))
+    front = z > 1e-9
+    if not front.any():
+        return 1.0
+    lo, hi = uv[front].min(axis=0), uv[front].max(axis=0)
+    left, top = (int(np.clip(np.ceil(-lo[i]), 0, reach * n)) for i, n in ((0, width), (1, height)))
+    right = int(np.clip(np.ceil(hi[0] - width + 1), 0, reach * width))
+    bottom = int(np.clip(np.ceil(hi[1] - height + 1), 0, reach * height))
+    shifted = np.array(K, dtype=np.float64)
+    shifted[0, 2] += left
+    shifted[1, 2] += top
+    canvas = silhouette_mask(vertices, faces, shifted, cam_from_obj, height + top + bottom,
+                             width + left + right)
+    total = int(canvas.sum())
+    if total == 0:
+        return 1.0
+    inside = int(canvas[top:top + height, left:left + width].sum())
+    return 1.0 - inside / total

@@ -216,10 +216,57 @@ def load_pix3d(root: Path, categories: list[str] | None = None,
             raise DatasetError(f"{root / 'pix3d.json'}: entry {e.get('img')!r} lacks or has a "
                                f"bad field ({exc})") from None
         instances.append(Instance(root / e["img"], pix3d_object_id(e["model"]), K, pose,
-                                  (x0, y0, x1, y1), {"img": e["img"],
+                                  (x0, y0, x1, y1), {"img": e["img"], "img_size": [width, height],
                                                      "category": e.get("category", "")},
                                   root / e["mask"] if e.get("mask") else None))
     return instances, root / "model"
+
+
+def outside_fractions(instances: list[Instance], models: Path) -> dict[Path, float]:
+    """{image: the share of its annotated object's silhouette outside the photo} of every
+    instance whose object is a CAD file in `models` (geometry.silhouette.outside_fraction:
+    what truncation the annotation implies, which Pix3D's flags leave unknown)."""
+    from rgb2cad.geometry.silhouette import outside_fraction
+    from rgb2cad.pipeline.meshes import find_cad_files, load_mesh
+
+    files = {f.object_id: f.path for f in find_cad_files(models)}
+    meshes, out = {}, {}
+    for i in instances:
+        if i.object_id not in files or i.image is None:
+            continue
+        if i.object_id not in meshes:
+            meshes[i.object_id] = load_mesh(files[i.object_id])
+        mesh = meshes[i.object_id]
+        height, width = _image_size(i)
+        out[i.image] = outside_fraction(mesh.vertices, mesh.faces, i.K, i.cam_from_obj,
+                                        height, width)
+    return out
+
+
+def select_untruncated(instances: list[Instance], models: Path,
+                       max_outside: float) -> list[Instance]:
+    """The instances whose object's silhouette lies at most max_outside outside the photo
+    (outside_fractions), each with its share in key["outside_frac"]; those whose object has
+    no CAD file in `models` are dropped."""
+    outside = outside_fractions(instances, models)
+    kept = []
+    for i in instances:
+        if outside.get(i.image, 1.0) <= max_outside:
+            i.key["outside_frac"] = round(outside[i.image], 4)
+            kept.append(i)
+    return kept
+
+
+def _image_size(instance: Instance) -> tuple[int, int]:
+    """(height, width) of an instance's photo: from its key where the data set gives it
+    (Pix3D's img_size is width, height), else read from the file's header."""
+    if "img_size" in instance.key:
+        width, height = instance.key["img_size"]
+        return int(height), int(width)
+    from PIL import Image
+
+    with Image.open(instance.image) as image:
+        return image.height, image.width
 
 
 VIEWS_NAME = "views.json"

@@ -123,17 +123,19 @@ def describe_depth_views(model: LoadedModel, depths: np.ndarray, K: np.ndarray,
 
 
 def _outline_mesh(cad_dir: Path, entry: CacheEntry, max_faces: int):
-    """The object's mesh for fits, edges and overlays: at most max_faces, decimated by quadric
-    error, which keeps the surface closed (a subset of faces would leave holes whose borders
-    read as contours). Empty (with a warning) where the CAD file cannot be read."""
-    from rgb2cad.pipeline.meshes import MeshError, decimate, load_mesh
+    """The object's mesh for fits, edges and overlays: welded (faces that meet share their
+    vertices, so that only true borders read as contours) and at most max_faces, decimated
+    by quadric error, which keeps the surface closed (a subset of faces would leave holes
+    whose borders read as contours). Empty (with a warning) where the CAD file cannot be
+    read."""
+    from rgb2cad.pipeline.meshes import MeshError, decimate, load_mesh, weld
 
     try:
         mesh = load_mesh(cad_dir / entry.mesh_path)
     except (MeshError, OSError) as exc:
         log.warning("%s: no outline mesh for overlays (%s)", entry.object_id, exc)
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    vertices, faces = decimate(np.asarray(mesh.vertices), np.asarray(mesh.faces), max_faces)
+    vertices, faces = decimate(*weld(mesh.vertices, mesh.faces), max_faces)
     used, inverse = np.unique(faces, return_inverse=True)
     return vertices[used], inverse.reshape(-1, 3)
 

@@ -110,14 +110,48 @@ def validate_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> Mesh:
     return Mesh(vertices, faces[keep], np.stack([used.min(axis=0), used.max(axis=0)]))
 
 
+def weld(vertices: np.ndarray, faces: np.ndarray,
+         tolerance: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh (V, 3), (F, 3) with the vertices that coincide, within tolerance times its
+    largest extent, merged into one (the first of each, in their original order), unused
+    vertices dropped and faces that merging made degenerate removed: (V', 3), (F', 3).
+    Many CAD exports (OBJ files with a normal or texture coordinate a corner, like
+    Pix3D's) repeat a vertex for every face that meets there, so that no two faces share
+    an edge: quadric decimation then shrinks each face on its own (a chair kept 13% of its
+    area at 2000 faces) and every edge reads as an open border, a contour. Welded, faces
+    share their edges again."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return vertices[:0], faces
+    used = np.unique(faces)
+    extent = float(np.ptp(vertices[used], axis=0).max()) or 1.0
+    cells = np.round(vertices[used] / (tolerance * extent)).astype(np.int64)
+    _, first, inverse = np.unique(cells, axis=0, return_index=True, return_inverse=True)
+    # The merged vertices in their original order, not np.unique's sorted order: a
+    # mesh that needs no welding comes back as it was, and so does every pose estimated
+    # with it (a reordered mesh decimates into other, equally good, faces).
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    remap = np.zeros(int(faces.max()) + 1, dtype=np.int64)
+    remap[used] = rank[inverse.reshape(-1)]
+    welded = remap[faces]
+    keep = ((welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2])
+            & (welded[:, 2] != welded[:, 0]))
+    return vertices[used][first[order]], welded[keep]
+
+
 def decimate(vertices: np.ndarray, faces: np.ndarray,
              max_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """A mesh (P, 3), (F, 3) decimated by quadric error to at most max_faces (unchanged where
-    it has no more). Unlike vertex clustering it keeps a closed surface closed and manifold:
-    edges shared by three faces, or by one, would read as contours."""
+    it has no more), welded first (weld). Unlike vertex clustering it keeps a closed surface
+    closed and manifold: edges shared by three faces, or by one, would read as contours."""
     if len(faces) <= max_faces:
         return vertices, faces
     import trimesh
+
+    vertices, faces = weld(vertices, faces)
 
     simple = trimesh.Trimesh(vertices, faces, process=False).simplify_quadric_decimation(
         face_count=max_faces)

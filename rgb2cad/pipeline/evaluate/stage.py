@@ -9,7 +9,12 @@ from pathlib import Path
 from rgb2cad.cache.atomic import write_text_atomic
 from rgb2cad.cache.repository import read_repository
 from rgb2cad.model.checkpoint import load_model
-from rgb2cad.pipeline.datasets import DatasetError, load_dataset, select_instances
+from rgb2cad.pipeline.datasets import (
+    DatasetError,
+    load_dataset,
+    select_instances,
+    select_untruncated,
+)
 from rgb2cad.pipeline.estimate import EstimateConfig
 from rgb2cad.pipeline.evaluate.bop import BopProtocol
 from rgb2cad.pipeline.evaluate.report import write_report
@@ -27,6 +32,10 @@ class EvaluateConfig:
     seed: int = 0  # of the random baseline
     min_visib: float = 0.0  # instances at least this visible (BOP's visib_fract)
     every: int = 1  # every n-th image of the data set
+    # Instances whose annotated object lies at most this share outside the photo
+    # (datasets.outside_fractions, its silhouette at the annotated pose); 1 keeps all. Pix3D
+    # leaves truncation unknown in photos outside its clean list.
+    max_outside: float = 1.0
     workers: int = 1  # processes (or with `ray`, Ray actors) sharing the images
     ray: str | None = None  # "auto" or a Ray cluster's address: the workers are Ray actors
     ray_cpus: int = 1  # CPUs each Ray actor declares (torch's threads)
@@ -64,9 +73,11 @@ def evaluate(dataset_spec: str, run_dir: Path, repo_path: Path, out_dir: Path,
     else:
         protocol = None
         instances = select_instances(every_instance, config.min_visib, config.every)
+        if config.max_outside < 1.0 and models is not None:
+            instances = select_untruncated(instances, models, config.max_outside)
     if not instances:
         raise DatasetError(f"{dataset_spec}: no annotated instances found (or none left by "
-                           "--min-visib, --every or the targets)")
+                           "--min-visib, --max-outside, --every or the targets)")
     model = load_model(run_dir, config.device)
     repos = read_repository(repo_path)
     results = run_evaluation(instances, repos, model, config.methods, config.estimate,
