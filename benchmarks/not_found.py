@@ -54,6 +54,8 @@ def held_out_views(cache: Path, out: Path, views: int) -> list:
     """Colour views of the cache's CAD models with seed 1 (training's are seed 0)."""
     cad_dir = Path(json.loads((cache / "index.json").read_text())["cad_dir"])
     settings = json.loads((cache / "render_config.json").read_text())["rgbd_config"]
+    # JSON gives lists where the frozen config keeps (hashable) tuples.
+    settings = {k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()}
     rgbd = RGBDConfig(**{**settings, "views": views, "seed": 1})
     token = RenderConfig(az_step_deg=180.0, el_step_deg=90.0, size=32, distance_factors=(1.2,))
     summary = render_cache(cad_dir, out / "test_cache", token, RenderOptions(progress=False),

@@ -57,7 +57,8 @@ def main() -> None:
     args = parser.parse_args()
     repos, model, instances, models, variants = prepared(
         args, "model", RenderConfig(up_axis="y"), load_pix3d)
-    outside = outside_fractions(instances, models)
+    outside = dict(zip((i.key["img"] for i in instances), outside_fractions(instances, models),
+                       strict=True))
     results = {}
     for name, found, per in run_variants(instances, repos, model, variants, args):
         for method, rows in found.items():
@@ -66,7 +67,7 @@ def main() -> None:
               f"{not_found(found['ours'])}", flush=True)
     for label, keep in (("all photos", lambda i: True),
                         (f"untruncated (outside <= {args.max_outside})",
-                         lambda i: outside[i.image] <= args.max_outside)):
+                         lambda i: outside[i.key["img"]] <= args.max_outside)):
         chosen = {m: [r for r in rows if keep(r.instance)] for m, rows in results.items()}
         print(f"\n{args.data.name}, {label}: {len(chosen['ours'])} photos")
         print(markdown_table(by_category(chosen)), flush=True)

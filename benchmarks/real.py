@@ -41,8 +41,10 @@ def prepare(models: Path, out: Path, steps: int, rgbd_views: int,
     seconds per stage. `render` defaults to RenderConfig()."""
     seconds = {}
     start = time.perf_counter()
-    summary = render_cache(models, out / "cache", render or RenderConfig(),
-                           RenderOptions(progress=False), rgbd=RGBDConfig(views=rgbd_views))
+    render = render or RenderConfig()
+    # The colour views' up axis is the grid's, as `rgb2cad render --up-axis` sets both.
+    summary = render_cache(models, out / "cache", render, RenderOptions(progress=False),
+                           rgbd=RGBDConfig(views=rgbd_views, up_axis=render.up_axis))
     if not summary.ok:
         raise SystemExit(f"rendering failed: {summary.failed}")
     seconds["render"] = time.perf_counter() - start

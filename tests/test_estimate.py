@@ -272,6 +272,17 @@ def test_evaluate_on_the_real_ycbv_photo(shared_dir, tmp_path):
     assert csv[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(csv) == 4
     assert len(csv[1].split(",")) == 7 and len(csv[1].split(",")[4].split()) == 9
 
+    # Truncation from the annotation: the three objects lie wholly inside the photo, each
+    # measured on its own (three instances share the image).
+    result = CliRunner().invoke(cli, ["-q", "evaluate", "--dataset", f"bop:{bop}", "--repo",
+                                      str(tmp_path / "repo.h5"), "--model", str(run), "--out",
+                                      str(tmp_path / "untruncated"), "--size", "128",
+                                      "--method", "random", "--max-outside", "0"])
+    assert result.exit_code == 0, result.output
+    rows = json.loads((tmp_path / "untruncated" / "results.json").read_text())
+    assert sorted(r["object_id"] for r in rows) == ["obj_000002", "obj_000005", "obj_000015"]
+    assert all(r["outside_frac"] == 0.0 for r in rows)
+
     # BOP's protocol: a target list and a detector's output (the annotated boxes as
     # detections, a box mask each, and a spurious lower-scored detection of the drill).
     from pycocotools import mask as coco_mask

@@ -130,11 +130,11 @@ def test_truncation_of_the_real_pix3d_photos_from_their_annotations(shared_dir):
     instances, models = load_pix3d(root)
     outside = outside_fractions(instances, models)
     assert len(outside) == len(instances) == 53
-    for inst in instances:
+    for inst, share in zip(instances, outside, strict=True):
         expected = measured[inst.key["img"]]["outside_image_frac"]
-        assert outside[inst.image] <= 1e-3 if expected == 0 else \
-            abs(outside[inst.image] - expected) < 0.06, inst.key["img"]
-    truncated = {i.key["img"] for i in instances if outside[i.image] > 0.05}
+        assert share <= 1e-3 if expected == 0 else abs(share - expected) < 0.06, inst.key["img"]
+    truncated = {i.key["img"] for i, share in zip(instances, outside, strict=True)
+                 if share > 0.05}
     assert {"img/chair/3471.jpeg", "img/chair/3640.jpeg", "img/sofa/0323.jpeg"} <= truncated
     kept = select_untruncated(instances, models, 0.05)
     assert {i.key["img"] for i in kept} == {i.key["img"] for i in instances} - truncated

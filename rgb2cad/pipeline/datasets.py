@@ -222,24 +222,26 @@ def load_pix3d(root: Path, categories: list[str] | None = None,
     return instances, root / "model"
 
 
-def outside_fractions(instances: list[Instance], models: Path) -> dict[Path, float]:
-    """{image: the share of its annotated object's silhouette outside the photo} of every
-    instance whose object is a CAD file in `models` (geometry.silhouette.outside_fraction:
-    what truncation the annotation implies, which Pix3D's flags leave unknown)."""
+def outside_fractions(instances: list[Instance], models: Path) -> list[float | None]:
+    """Per instance (in order), the share of its object's silhouette at the annotated pose
+    that lies outside the photo (geometry.silhouette.outside_fraction: what truncation the
+    annotation implies, which Pix3D's flags leave unknown); None where its object has no
+    CAD file in `models` or it has no colour image."""
     from rgb2cad.geometry.silhouette import outside_fraction
     from rgb2cad.pipeline.meshes import find_cad_files, load_mesh
 
     files = {f.object_id: f.path for f in find_cad_files(models)}
-    meshes, out = {}, {}
+    meshes, out = {}, []
     for i in instances:
         if i.object_id not in files or i.image is None:
+            out.append(None)
             continue
         if i.object_id not in meshes:
             meshes[i.object_id] = load_mesh(files[i.object_id])
         mesh = meshes[i.object_id]
         height, width = _image_size(i)
-        out[i.image] = outside_fraction(mesh.vertices, mesh.faces, i.K, i.cam_from_obj,
-                                        height, width)
+        out.append(outside_fraction(mesh.vertices, mesh.faces, i.K, i.cam_from_obj, height,
+                                    width))
     return out
 
 
@@ -248,11 +250,10 @@ def select_untruncated(instances: list[Instance], models: Path,
     """The instances whose object's silhouette lies at most max_outside outside the photo
     (outside_fractions), each with its share in key["outside_frac"]; those whose object has
     no CAD file in `models` are dropped."""
-    outside = outside_fractions(instances, models)
     kept = []
-    for i in instances:
-        if outside.get(i.image, 1.0) <= max_outside:
-            i.key["outside_frac"] = round(outside[i.image], 4)
+    for i, outside in zip(instances, outside_fractions(instances, models), strict=True):
+        if outside is not None and outside <= max_outside:
+            i.key["outside_frac"] = round(outside, 4)
             kept.append(i)
     return kept
 
