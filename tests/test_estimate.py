@@ -35,6 +35,32 @@ def test_repository_layout_and_points_on_the_mesh(repo, train_cache):
         assert {"model_sha256", "train_config", "export_config"} <= set(f.attrs)
 
 
+def test_an_outline_of_unshared_vertices_is_told_to_be_re_exported(repo, caplog):
+    """A repository whose outline repeats each face's corners (as export wrote Pix3D's OBJ
+    files before it welded them) has edges of one face everywhere, read as contours: the
+    estimate warns, naming the object and the fix; the exported, welded outline does not."""
+    import logging
+
+    from rgb2cad.cache import repository
+    from rgb2cad.pipeline.estimate import EstimateConfig
+    from rgb2cad.pipeline.estimate.outline import OutlineCache, open_edge_share
+
+    config = EstimateConfig()
+    stored = read_repository(repo)["chair"]
+    faces = stored.outline_faces
+    soup = repository.ObjectRepository(**{
+        **stored.__dict__, "derived": {},
+        "outline_vertices": stored.outline_vertices[faces].reshape(-1, 3),
+        "outline_faces": np.arange(3 * len(faces)).reshape(-1, 3)})
+    with caplog.at_level(logging.WARNING, logger="rgb2cad.pipeline.estimate.outline"):
+        welded = OutlineCache().edges(stored, config.edges.faces, config.verify.fit_faces)
+        assert not caplog.records and open_edge_share(welded) < 0.1
+        unwelded = OutlineCache().edges(soup, config.edges.faces, config.verify.fit_faces)
+    assert open_edge_share(unwelded) == 1.0
+    assert len(caplog.records) == 1
+    assert "chair" in caplog.text and "re-export" in caplog.text
+
+
 def test_export_stores_what_estimation_derives_and_a_reader_uses_it(repo, tmp_path):
     from rgb2cad.cache import repository
     from rgb2cad.pipeline.estimate import EstimateConfig

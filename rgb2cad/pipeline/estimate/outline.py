@@ -5,6 +5,7 @@ kept by an OutlineCache (an Estimator holds one), since every photo asks for the
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 
@@ -13,6 +14,29 @@ from rgb2cad.geometry.edge_templates import EdgeTemplates, edge_templates
 from rgb2cad.geometry.edges import MeshEdges, mesh_edges
 from rgb2cad.geometry.silhouette import mesh_winding
 from rgb2cad.pipeline.meshes import decimate
+
+log = logging.getLogger(__name__)
+
+# The share of an outline's edges with one face above which its mesh is most likely a face
+# soup (a repository exported before export welded meshes, pipeline.meshes.weld): every
+# such edge reads as a contour. A closed mesh has none; Pix3D's unwelded chairs had 66-78%.
+OPEN_EDGES_WARNING = 0.5
+
+
+def open_edge_share(edges: MeshEdges) -> float:
+    """The share of the edges (E,) that border one face only (0 where there are none)."""
+    return float((edges.faces[:, 1] < 0).mean()) if len(edges.faces) else 0.0
+
+
+def _checked(repo: ObjectRepository, edges: MeshEdges) -> MeshEdges:
+    """The edges, with a warning where most border one face (OPEN_EDGES_WARNING)."""
+    share = open_edge_share(edges)
+    if share > OPEN_EDGES_WARNING:
+        log.warning("%s: %.0f%% of its outline's edges border one face, which reads as "
+                    "contours everywhere: re-export the repository (`rgb2cad export`), "
+                    "which welds the mesh, or repair the CAD file", repo.object_id,
+                    100 * share)
+    return edges
 
 
 def outline_centre(repo: ObjectRepository) -> np.ndarray:
@@ -72,13 +96,15 @@ class OutlineCache:
         occluder_faces."""
         def decode(d):
             vertices, faces = self.coarse(repo, occluder_faces)
-            return MeshEdges(d["ends"], d["faces"], d["crease"], d["normals"], d["centres"],
-                             np.asarray(vertices, float), np.asarray(faces, np.int64),
-                             mesh_winding(vertices, faces))
+            return _checked(repo, MeshEdges(
+                d["ends"], d["faces"], d["crease"], d["normals"], d["centres"],
+                np.asarray(vertices, float), np.asarray(faces, np.int64),
+                mesh_winding(vertices, faces)))
 
         return self._get(repo, _name("edges", max_faces, occluder_faces, float(crease_deg)),
-                         lambda: mesh_edges(*self.coarse(repo, max_faces), crease_deg,
-                                            occluder=self.coarse(repo, occluder_faces)),
+                         lambda: _checked(repo, mesh_edges(
+                             *self.coarse(repo, max_faces), crease_deg,
+                             occluder=self.coarse(repo, occluder_faces))),
                          decode)
 
     def templates(self, repo: ObjectRepository, max_faces: int, occluder_faces: int,
