@@ -120,9 +120,9 @@ def test_train_with_pix3d_pairs(fake_pix3d, train_cache, tmp_path):
 def test_truncation_of_the_real_pix3d_photos_from_their_annotations(shared_dir):
     """What the annotations imply of truncation, which Pix3D leaves unknown outside its clean
     list: on the real dev photos the share of the model's silhouette outside the photo is 0
-    where PROVENANCE.json measured none, within 0.06 of its figure elsewhere (it rastered
-    with grown pixels, which widens a chair's thin parts), and --max-outside keeps just the
-    photos at or below it."""
+    where PROVENANCE.json measured none, within 0.06 of its figure elsewhere (its figures
+    run higher on chairs, as pixels grown by half a pixel would make thin legs; how it drew
+    them is not recorded), and --max-outside keeps just the photos at or below it."""
     from rgb2cad.pipeline.datasets import outside_fractions, select_untruncated
 
     root = shared_dir / "data" / "real" / "pix3d-dev"
