@@ -1,0 +1,92 @@
+"""New objects without retraining: a model trained on some of LM-O's models, exported for all.
+
+    python benchmarks/transfer.py --seen 1 5 6 8 [--full real-bench] [--out transfer-bench] \
+        [--data ../shared/data/real/lmo-dev] [--steps 700] [--visib 0.5] [--every 2]
+
+Trains the default network --steps steps on the --seen models only (their renders taken from
+the cache of `benchmarks/real.py --out FULL`, linked, not rendered again), exports the
+repository of every model of that cache with it (what `rgb2cad export` of objects the model
+never saw does) and evaluates the data set's instances, with their annotated boxes, at least
+--visib visible, every --every-th photo. Prints the paper's table for the seen and the unseen
+objects apart; FULL's own model (trained on all) beside it gives the same objects trained
+on. No photo's pose, box or mask reaches training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shutil
+import time
+from pathlib import Path
+
+from real import SHARED
+
+from rgb2cad.cache.repository import read_repository
+from rgb2cad.model.checkpoint import MODEL_NAME, load_model
+from rgb2cad.model.train import TrainConfig, train
+from rgb2cad.pipeline.datasets import load_bop, select_instances
+from rgb2cad.pipeline.estimate import EstimateConfig
+from rgb2cad.pipeline.evaluate import markdown_table, run_evaluation, tables
+from rgb2cad.pipeline.export import export_repository
+from rgb2cad.pipeline.render import RenderConfig, RenderOptions, RGBDConfig, render_cache
+
+
+def seen_cache(full: Path, models: Path, seen: list[str], out: Path, rgbd_views: int) -> Path:
+    """A render cache of the seen models only: their CAD files linked into out/models, the
+    full cache's shards linked into out/cache, which rendering then finds done."""
+    (out / "models").mkdir(parents=True, exist_ok=True)
+    for oid in seen:
+        link = out / "models" / f"{oid}.ply"
+        if not link.exists():
+            os.symlink((models / link.name).resolve(), link)
+    cache = out / "cache"
+    for sub in ("shards", "rgbd"):
+        if not (cache / sub).exists():
+            shutil.copytree(full / "cache" / sub, cache / sub, copy_function=os.link)
+    summary = render_cache(out / "models", cache, RenderConfig(), RenderOptions(progress=False),
+                           rgbd=RGBDConfig(views=rgbd_views))
+    if not summary.ok:
+        raise SystemExit(f"rendering failed: {summary.failed}")
+    return cache
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seen", nargs="+", type=int, required=True, help="BOP object ids")
+    parser.add_argument("--data", type=Path, default=SHARED)
+    parser.add_argument("--full", type=Path, default=Path("real-bench"),
+                        help="the out folder of benchmarks/real.py (its cache and model)")
+    parser.add_argument("--out", type=Path, default=Path("transfer-bench"))
+    parser.add_argument("--steps", type=int, default=700)
+    parser.add_argument("--rgbd-views", type=int, default=40)
+    parser.add_argument("--visib", type=float, default=0.5)
+    parser.add_argument("--every", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.ERROR)
+    seen = [f"obj_{oid:06d}" for oid in args.seen]
+    out = args.out / "_".join(str(oid) for oid in args.seen)
+    cache = seen_cache(args.full, args.data / "models", seen, out, args.rgbd_views)
+    start = time.perf_counter()
+    if not (out / "run" / MODEL_NAME).is_file():
+        train(cache, out / "run", TrainConfig(steps=args.steps), progress=True)
+    print(f"trained on {', '.join(seen)}: {time.perf_counter() - start:.0f} s", flush=True)
+    export_repository(args.full / "cache", out / "run", out / "repository.h5", progress=False)
+    instances, _ = load_bop(args.data)
+    chosen = select_instances(instances, args.visib, args.every)
+    summary = {}
+    for name, run, repo in (("model of the seen", out / "run", out / "repository.h5"),
+                            ("model of all", args.full / "run", args.full / "repository.h5")):
+        rows = run_evaluation(chosen, read_repository(repo), load_model(run), ("ours",),
+                              EstimateConfig(), progress=False, workers=args.workers)["ours"]
+        for label, keep in (("seen", True), ("unseen", False)):
+            group = [r for r in rows if (r.instance.object_id in seen) == keep]
+            summary[f"{name}, {label} objects"] = tables({"ours": group})["ours"]
+    print(f"\nvisib_fract >= {args.visib}, every {args.every}. photo: {len(chosen)} instances")
+    print(markdown_table(summary), flush=True)
+
+
+if __name__ == "__main__":
+    main()
