@@ -17,7 +17,7 @@ import numpy as np
 from rgb2cad.geometry.camera import project, transform_points
 from rgb2cad.geometry.crop import bbox_of_mask
 from rgb2cad.geometry.metrics import symmetry_rotations
-from rgb2cad.images import InputError, read_image
+from rgb2cad.images import InputError, image_size, read_image
 
 log = logging.getLogger(__name__)
 
@@ -216,7 +216,7 @@ def load_pix3d(root: Path, categories: list[str] | None = None,
             raise DatasetError(f"{root / 'pix3d.json'}: entry {e.get('img')!r} lacks or has a "
                                f"bad field ({exc})") from None
         instances.append(Instance(root / e["img"], pix3d_object_id(e["model"]), K, pose,
-                                  (x0, y0, x1, y1), {"img": e["img"], "img_size": [width, height],
+                                  (x0, y0, x1, y1), {"img": e["img"],
                                                      "category": e.get("category", "")},
                                   root / e["mask"] if e.get("mask") else None))
     return instances, root / "model"
@@ -239,7 +239,7 @@ def outside_fractions(instances: list[Instance], models: Path) -> list[float | N
         if i.object_id not in meshes:
             meshes[i.object_id] = load_mesh(files[i.object_id])
         mesh = meshes[i.object_id]
-        height, width = _image_size(i)
+        width, height = image_size(i.image)
         out.append(outside_fraction(mesh.vertices, mesh.faces, i.K, i.cam_from_obj, height,
                                     width))
     return out
@@ -256,18 +256,6 @@ def select_untruncated(instances: list[Instance], models: Path,
             i.key["outside_frac"] = round(outside, 4)
             kept.append(i)
     return kept
-
-
-def _image_size(instance: Instance) -> tuple[int, int]:
-    """(height, width) of an instance's photo: from its key where the data set gives it
-    (Pix3D's img_size is width, height), else read from the file's header."""
-    if "img_size" in instance.key:
-        width, height = instance.key["img_size"]
-        return int(height), int(width)
-    from PIL import Image
-
-    with Image.open(instance.image) as image:
-        return image.height, image.width
 
 
 VIEWS_NAME = "views.json"
