@@ -100,7 +100,8 @@ def train(ctx, **o) -> None:
         config = TrainConfig(
             mode=o["mode"], steps=o["steps"], phases=floats(o["phases"], 3, "--phases"),
             batch=o["batch"], size=o["size"], lr=o["lr"],
-            weights=str(o["weights"]) if o["weights"] else None, rgbd=o["rgbd"],
+            weights=str(o["weights"]) if o["weights"] else None,
+            init=str(o["init"]) if o["init"] else None, rgbd=o["rgbd"],
             cross_view=o["cross_view"], device=o["device"], seed=o["seed"],
             workers=o["workers"], checkpoint_every=o["checkpoint_every"],
             network=NetworkConfig(backbone=o["backbone"], descriptor_dim=o["descriptor_dim"]))

@@ -22,6 +22,19 @@ def _share(ctx, param, value):
         raise click.BadParameter(str(exc)) from None
 
 
+def _steps(ctx, param, value):
+    """--steps: a positive number, or "auto" (model.train_config.auto_steps)."""
+    if value == "auto":
+        return value
+    try:
+        steps = int(value)
+    except ValueError:
+        steps = 0
+    if steps < 1:
+        raise click.BadParameter(f"a positive number or auto, got {value!r}")
+    return steps
+
+
 def _builtin(ctx, param, value):
     """--objects checked against the built-in objects' names."""
     from rgb2cad.pipeline.render.builtin_objects import BUILTIN_OBJECTS
@@ -166,7 +179,11 @@ TRAIN_OPTIONS = _stack(
                  help="alternate: the paper's three-step schedule; joint: all losses at once; "
                       "baseline-a: depth network only, applied to photos; zdda: only local "
                       "feature alignment on all cells."),
-    click.option("--steps", type=click.IntRange(min=1), default=300, show_default=True),
+    click.option("--steps", default="auto", show_default=True, callback=_steps,
+                 metavar="N|auto",
+                 help="Training steps: a number, or auto: 700 up to 22 objects, then 700 x "
+                      "objects / 22, rounded up to 100 (1400 for 44; 0.8-1.2 s a step on 2 "
+                      "CPU cores with the default network)."),
     click.option("--phases", default="0.4,0.3,0.3", show_default=True,
                  help="Lengths of alternate's steps (1) depth, (2) RGB branch, (3) joint, "
                       "as fractions of --steps."),
@@ -176,6 +193,10 @@ TRAIN_OPTIONS = _stack(
                  help="Backbone weights: torchvision's VGG16 ImageNet state dict for vgg16 "
                       "(without it vgg16 starts from random weights); efficientnet-lite0 uses "
                       "the packaged ImageNet weights."),
+    click.option("--init", type=click.Path(exists=True, path_type=Path),
+                 help="A trained run (its folder or model.pt) to start from instead of the "
+                      "ImageNet weights: fine-tune it on a grown catalogue. Its network "
+                      "options (--backbone, --descriptor-dim) are used."),
     click.option("--descriptor-dim", type=click.IntRange(min=4), default=2048, show_default=True),
     click.option("--batch", type=click.IntRange(min=1), default=4, show_default=True),
     click.option("--size", type=click.IntRange(min=32), default=224, show_default=True,

@@ -197,6 +197,53 @@ def test_training_mode_and_use_compute_the_same_keypoints():
     torch.testing.assert_close(net.depth_net(x)["prob"], trained)
 
 
+def test_steps_auto_grows_with_the_catalogue_and_is_fixed_when_the_run_starts(train_cache,
+                                                                             tmp_path):
+    from rgb2cad.model.train_config import AUTO_FLOOR, AUTO_FLOOR_OBJECTS, auto_steps
+
+    assert auto_steps(1) == auto_steps(8) == auto_steps(22) == AUTO_FLOOR == 700
+    assert AUTO_FLOOR_OBJECTS == 22
+    assert auto_steps(23) == 800  # 700 x 23 / 22 = 731.8, up to 800
+    assert auto_steps(44) == 1400 and auto_steps(100) == 3200  # 3181.8
+    with pytest.raises(ValueError, match="at least one object"):
+        auto_steps(0)
+    for bad in ("many", 0, 2.5):
+        with pytest.raises(ValueError, match="positive number or auto"):
+            TrainConfig(steps=bad)
+    run = tmp_path / "run"
+    train(train_cache, run, tiny_config(steps="auto"), progress=False, stop_after=1)
+    assert json.loads((run / "config.json").read_text())["steps"] == auto_steps(2)
+    assert len(read_log(run)) == 1
+    runner = CliRunner()
+    help_text = runner.invoke(cli, ["train", "--help"]).output
+    assert f"auto: {AUTO_FLOOR} up to {AUTO_FLOOR_OBJECTS} objects" in " ".join(help_text.split())
+    base = ["train", "--backbone", "tiny", "--size", "64", "--workers", "0"]
+    result = runner.invoke(cli, [*base, "--steps", "lots", "--cache", str(train_cache)])
+    assert result.exit_code == 2 and "positive number or auto" in result.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = runner.invoke(cli, ["-q", *base, "--cache", str(empty), "--out",
+                                 str(tmp_path / "r")])
+    assert result.exit_code == 1 and "not a render cache" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_init_starts_from_a_trained_run_with_its_network(train_cache, tiny_run, tmp_path):
+    run = tmp_path / "run"
+    # lr 0: the run keeps the weights it starts from, which must be tiny_run's trained ones
+    # (neither ImageNet's nor a random draw), on tiny_run's network, not the default one.
+    train(train_cache, run, TrainConfig(steps=1, batch=2, size=64, workers=0, lr=0.0,
+                                        init=str(tiny_run)), progress=False)
+    start, tuned = load_model(tiny_run).net, load_model(run).net
+    assert tuned.config == start.config and start.config != NetworkConfig()
+    for (name, a), b in zip(start.named_parameters(), tuned.parameters(), strict=True):
+        assert torch.equal(a, b), name
+    result = CliRunner().invoke(cli, ["-q", "train", "--cache", str(train_cache), "--out",
+                                      str(tmp_path / "r"), "--init", str(train_cache)])
+    assert result.exit_code == 1 and f"--init {train_cache}: no trained model" in \
+        result.output and len(result.output.strip().splitlines()) == 1
+
+
 def test_a_time_budget_stops_the_run_with_a_model(train_cache, tmp_path):
     run = tmp_path / "run"
     train(train_cache, run, tiny_config(steps=50), progress=False, max_seconds=0.0)

@@ -185,6 +185,15 @@ def rgbd_source(spec: str, cache_dir: Path) -> RGBDSource:
     raise DataError(f"--rgbd {spec!r}: expected synthetic, folder:DIR or pix3d:DIR")
 
 
+def catalogue_size(cache_dir: Path) -> int:
+    """How many objects the render cache at `cache_dir` holds (its index's entries)."""
+    entries = read_render_index(cache_dir)
+    if not entries:
+        raise DataError(f"{cache_dir}: the render cache has no objects; "
+                        "run `rgb2cad render` first")
+    return len(entries)
+
+
 class QuadrupletDataset(torch.utils.data.Dataset):
     """Item i is a quadruplet drawn with a generator seeded by (seed, i): reproducible, and a
     resumed run continues the same sequence.

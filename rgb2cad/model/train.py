@@ -16,77 +16,33 @@ import json
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from rgb2cad.model import distributed
 from rgb2cad.model.backbones import WeightsError
-from rgb2cad.model.checkpoint import CHECKPOINT_NAME, MODEL_NAME, save_atomic, save_model
-from rgb2cad.model.data import DataError, QuadrupletDataset, rgbd_source
+from rgb2cad.model.checkpoint import (
+    CHECKPOINT_NAME,
+    MODEL_NAME,
+    load_model,
+    save_atomic,
+    save_model,
+)
+from rgb2cad.model.data import DataError, QuadrupletDataset, catalogue_size, rgbd_source
 from rgb2cad.model.encoding import encode_depth, encode_rgb
-from rgb2cad.model.network import NetworkConfig, QuadrupletNet
+from rgb2cad.model.network import QuadrupletNet
 from rgb2cad.model.objectives import (
-    ObjectiveConfig,
     cross_view_loss,
     depth_pair_losses,
     keypoints_on_object,
     transfer_losses,
 )
 from rgb2cad.model.plots import plot_losses
+from rgb2cad.model.train_config import MODES, TrainConfig, auto_steps  # noqa: F401 (API)
 
 log = logging.getLogger(__name__)
-MODES = ("alternate", "joint", "baseline-a", "zdda")
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    mode: str = "alternate"
-    steps: int = 300
-    # Lengths of the alternate schedule's three phases, as fractions of `steps`.
-    phases: tuple[float, float, float] = (0.4, 0.3, 0.3)
-    batch: int = 4
-    size: int = 224  # network input side, px (multiple of 16)
-    lr: float = 3e-4  # Adam; the paper's 0.001 (optimiser unstated) did worse here (docs)
-    weights: str | None = None  # backbone weights file (vgg16: torchvision's ImageNet)
-    lambdas: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # triplet, rel, l2, cons
-    mask_weight: float = 0.25
-    # Cross-view transfer (beyond the paper): posed colour views also teach D to match the
-    # depth descriptors of a nearby grid view, as estimation matches photos to other views.
-    cross_view: bool = True
-    cross_weight: float = 1.0
-    rgbd: str = "synthetic"  # synthetic | folder:DIR | pix3d:DIR
-    device: str = "auto"
-    seed: int = 0
-    workers: int = 2  # data-loader processes
-    checkpoint_every: int = 50
-    network: NetworkConfig = field(default_factory=NetworkConfig)
-    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
-
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"--mode must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if self.size % 16 or self.size < 32:
-            raise ValueError(f"--size must be a multiple of 16 and >= 32, got {self.size}")
-        if self.steps < 1 or self.batch < 1:
-            raise ValueError("--steps and --batch must be positive")
-
-    def to_json(self) -> str:
-        return json.dumps(dataclasses.asdict(self), sort_keys=True, indent=1)
-
-    def phase(self, step: int) -> str:
-        """'depth', 'transfer' or 'joint': which losses train at `step` (0-based)."""
-        if self.mode == "joint":
-            return "joint"
-        if self.mode == "baseline-a":
-            return "depth"
-        if self.mode == "zdda":
-            return "zdda"
-        ends = torch.tensor(self.phases).cumsum(0) / sum(self.phases) * self.steps
-        return "depth" if step < ends[0] else ("transfer" if step < ends[1] else "joint")
-
-
 class TrainError(RuntimeError):
     """A run that cannot start; the message names the file and the fix."""
 
@@ -275,6 +231,7 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     if checkpoint_path.exists() and not resume:
         raise TrainError(f"{run_dir}: holds a run already; pass --resume to continue it or "
                          "choose another --out")
+    config, init_state = _settled(config, cache_dir)
     device = resolve_device(config.device)
     world = distributed.launched_world()
     if config.batch % world:
@@ -283,8 +240,8 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     context = distributed.start(device)
     device = context.device
     torch.manual_seed(config.seed)
-    net, dataset = _network_and_data(cache_dir, config,
-                                     pretrained=not (resume and checkpoint_path.exists()))
+    net, dataset = _network_and_data(cache_dir, config, init_state,
+                                     resuming=resume and checkpoint_path.exists())
     net.to(device)
     set_training(net, True)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
@@ -348,10 +305,48 @@ def _start_files(run_dir: Path, config: TrainConfig, start: int) -> None:
     log_path.write_text("".join(line + "\n" for line in _read_log(log_path, start)))
 
 
-def _network_and_data(cache_dir: Path, config: TrainConfig, pretrained: bool):
+def _settled(config: TrainConfig, cache_dir: Path) -> tuple[TrainConfig, dict | None]:
+    """The config with `steps` a number (--steps auto counts the catalogue) and, with
+    --init, the init run's network; the init run's weights (None without --init)."""
+    if config.steps == "auto":
+        config = config.resolved(_catalogue_size(cache_dir))
+        log.info("--steps auto: %d steps for this catalogue", config.steps)
+    return _init_from(config) if config.init else (config, None)
+
+
+def _init_from(config: TrainConfig) -> tuple[TrainConfig, dict]:
+    """--init RUN: the config with RUN's network (its options are the ones that fit its
+    weights) and RUN's weights."""
+    try:
+        loaded = load_model(Path(config.init))
+    except FileNotFoundError:
+        raise TrainError(f"--init {config.init}: no trained model (model.pt) there; give a "
+                         "run folder that `rgb2cad train` wrote") from None
+    except ValueError as exc:
+        raise TrainError(f"--init: {exc}") from None
+    if loaded.net.config != config.network:
+        log.info("--init %s: its network options replace the given ones (%s)", config.init,
+                 _network_text(dataclasses.asdict(loaded.net.config)))
+        config = dataclasses.replace(config, network=loaded.net.config)
+    return config, loaded.net.state_dict()
+
+
+def _catalogue_size(cache_dir: Path) -> int:
+    try:
+        return catalogue_size(cache_dir)
+    except (ValueError, FileNotFoundError) as exc:  # DataError, or a damaged index
+        raise TrainError(str(exc)) from None
+
+
+def _network_and_data(cache_dir: Path, config: TrainConfig, init_state: dict | None,
+                      resuming: bool):
+    """The network, with ImageNet's weights, or --init's (init_state), or none where the
+    checkpoint's come next (resuming); the quadruplets."""
     try:
         net = QuadrupletNet(config.network, Path(config.weights) if config.weights else None,
-                            pretrained=pretrained)
+                            pretrained=not resuming and init_state is None)
+        if init_state is not None and not resuming:
+            net.load_state_dict(init_state)
         rgbd = None if config.mode == "baseline-a" else rgbd_source(config.rgbd, cache_dir)
         dataset = QuadrupletDataset(cache_dir, config.size, config.steps * config.batch,
                                     config.seed, rgbd, cross_view=config.cross_view)
