@@ -185,13 +185,18 @@ def rgbd_source(spec: str, cache_dir: Path) -> RGBDSource:
     raise DataError(f"--rgbd {spec!r}: expected synthetic, folder:DIR or pix3d:DIR")
 
 
-def catalogue_size(cache_dir: Path) -> int:
-    """How many objects the render cache at `cache_dir` holds (its index's entries)."""
+def catalogue_entries(cache_dir: Path) -> list:
+    """The render cache's index entries; DataError where it holds no object."""
     entries = read_render_index(cache_dir)
     if not entries:
         raise DataError(f"{cache_dir}: the render cache has no objects; "
                         "run `rgb2cad render` first")
-    return len(entries)
+    return entries
+
+
+def catalogue_size(cache_dir: Path) -> int:
+    """How many objects the render cache at `cache_dir` holds."""
+    return len(catalogue_entries(cache_dir))
 
 
 class QuadrupletDataset(torch.utils.data.Dataset):
@@ -209,10 +214,7 @@ class QuadrupletDataset(torch.utils.data.Dataset):
     def __init__(self, cache_dir: Path, size: int, length: int, seed: int = 0,
                  rgbd: RGBDSource | None = None, pairs: PairRange = PairRange(),
                  augment: bool = True, cross_view: bool = False):
-        self.entries = read_render_index(cache_dir)
-        if not self.entries:
-            raise DataError(f"{cache_dir}: the render cache has no objects; "
-                            "run `rgb2cad render` first")
+        self.entries = catalogue_entries(cache_dir)
         check_shards([e.shard_path for e in self.entries], DEPTH)
         self.size, self.length, self.seed = size, length, seed
         self.rgbd, self.pairs, self.augment = rgbd, pairs, augment

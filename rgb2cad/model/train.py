@@ -231,7 +231,7 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     if checkpoint_path.exists() and not resume:
         raise TrainError(f"{run_dir}: holds a run already; pass --resume to continue it or "
                          "choose another --out")
-    config, init_state = _settled(config, cache_dir)
+    config, init_net = _settled(config, cache_dir)
     device = resolve_device(config.device)
     world = distributed.launched_world()
     if config.batch % world:
@@ -240,7 +240,7 @@ def train(cache_dir: Path, run_dir: Path, config: TrainConfig, resume: bool = Fa
     context = distributed.start(device)
     device = context.device
     torch.manual_seed(config.seed)
-    net, dataset = _network_and_data(cache_dir, config, init_state,
+    net, dataset = _network_and_data(cache_dir, config, init_net,
                                      resuming=resume and checkpoint_path.exists())
     net.to(device)
     set_training(net, True)
@@ -305,18 +305,18 @@ def _start_files(run_dir: Path, config: TrainConfig, start: int) -> None:
     log_path.write_text("".join(line + "\n" for line in _read_log(log_path, start)))
 
 
-def _settled(config: TrainConfig, cache_dir: Path) -> tuple[TrainConfig, dict | None]:
+def _settled(config: TrainConfig, cache_dir: Path) -> tuple[TrainConfig, QuadrupletNet | None]:
     """The config with `steps` a number (--steps auto counts the catalogue) and, with
-    --init, the init run's network; the init run's weights (None without --init)."""
+    --init, the init run's network options; the init run's network (None without --init)."""
     if config.steps == "auto":
-        config = config.resolved(_catalogue_size(cache_dir))
+        config = dataclasses.replace(config, steps=auto_steps(_catalogue_size(cache_dir)))
         log.info("--steps auto: %d steps for this catalogue", config.steps)
     return _init_from(config) if config.init else (config, None)
 
 
-def _init_from(config: TrainConfig) -> tuple[TrainConfig, dict]:
-    """--init RUN: the config with RUN's network (its options are the ones that fit its
-    weights) and RUN's weights."""
+def _init_from(config: TrainConfig) -> tuple[TrainConfig, QuadrupletNet]:
+    """--init RUN: the config with RUN's network options (the ones that fit its weights)
+    and RUN's trained network."""
     try:
         loaded = load_model(Path(config.init))
     except FileNotFoundError:
@@ -328,7 +328,7 @@ def _init_from(config: TrainConfig) -> tuple[TrainConfig, dict]:
         log.info("--init %s: its network options replace the given ones (%s)", config.init,
                  _network_text(dataclasses.asdict(loaded.net.config)))
         config = dataclasses.replace(config, network=loaded.net.config)
-    return config, loaded.net.state_dict()
+    return config, loaded.net
 
 
 def _catalogue_size(cache_dir: Path) -> int:
@@ -338,15 +338,14 @@ def _catalogue_size(cache_dir: Path) -> int:
         raise TrainError(str(exc)) from None
 
 
-def _network_and_data(cache_dir: Path, config: TrainConfig, init_state: dict | None,
+def _network_and_data(cache_dir: Path, config: TrainConfig, init_net: QuadrupletNet | None,
                       resuming: bool):
-    """The network, with ImageNet's weights, or --init's (init_state), or none where the
-    checkpoint's come next (resuming); the quadruplets."""
+    """The network (--init's trained one, else ImageNet's weights, or none where the
+    checkpoint's come next) and the quadruplets."""
     try:
-        net = QuadrupletNet(config.network, Path(config.weights) if config.weights else None,
-                            pretrained=not resuming and init_state is None)
-        if init_state is not None and not resuming:
-            net.load_state_dict(init_state)
+        weights = Path(config.weights) if config.weights else None
+        net = init_net if init_net is not None else \
+            QuadrupletNet(config.network, weights, pretrained=not resuming)
         rgbd = None if config.mode == "baseline-a" else rgbd_source(config.rgbd, cache_dir)
         dataset = QuadrupletDataset(cache_dir, config.size, config.steps * config.batch,
                                     config.seed, rgbd, cross_view=config.cross_view)

@@ -69,12 +69,6 @@ class TrainConfig:
         if self.batch < 1:
             raise ValueError("--batch must be positive")
 
-    def resolved(self, num_objects: int) -> TrainConfig:
-        """This config with `steps` a number: auto_steps(num_objects) where it is "auto"."""
-        if self.steps != "auto":
-            return self
-        return dataclasses.replace(self, steps=auto_steps(num_objects))
-
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True, indent=1)
 
