@@ -1,7 +1,8 @@
 """New objects without retraining: a model trained on some of LM-O's models, exported for all.
 
     python benchmarks/transfer.py --seen 1 5 6 8 [--full real-bench] [--out transfer-bench] \
-        [--data ../shared/data/real/lmo-dev] [--steps 700] [--visib 0.5] [--every 2]
+        [--others catalogue-bench/catalogue-22] [--data ../shared/data/real/lmo-dev] \
+        [--steps 700] [--visib 0.5] [--every 2]
 
 Trains the default network --steps steps on the --seen models only (their renders taken from
 the cache of `benchmarks/real.py --out FULL`, linked, not rendered again), exports the
@@ -9,7 +10,11 @@ repository of every model of that cache with it (what `rgb2cad export` of object
 never saw does) and evaluates the data set's instances, with their annotated boxes, at least
 --visib visible, every --every-th photo. Prints the paper's table for the seen and the unseen
 objects apart; FULL's own model (trained on all) beside it gives the same objects trained
-on. No photo's pose, box or mask reaches training.
+on. With --others (a catalogue folder of `benchmarks/catalogue.py`: its models/ and cache/),
+its models that are not the data set's join the seen ones in training (their renders linked
+from its cache), and the objects trained on are scored with its model of the same steps
+(run-STEPS: all of the data set's models and the others). No photo's pose, box or mask
+reaches training.
 """
 
 from __future__ import annotations
@@ -17,7 +22,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import shutil
 import time
 from pathlib import Path
 
@@ -33,18 +37,27 @@ from rgb2cad.pipeline.export import export_repository
 from rgb2cad.pipeline.render import RenderConfig, RenderOptions, RGBDConfig, render_cache
 
 
-def seen_cache(full: Path, models: Path, seen: list[str], out: Path, rgbd_views: int) -> Path:
-    """A render cache of the seen models only: their CAD files linked into out/models, the
-    full cache's shards linked into out/cache, which rendering then finds done."""
+def seen_cache(full: Path, models: Path, seen: list[str], out: Path, rgbd_views: int,
+               others: Path | None = None) -> Path:
+    """A render cache of the seen models (and of the others catalogue's models that are not
+    in `models`): their CAD files linked into out/models, the full (and others) caches'
+    shards linked into out/cache, which rendering then finds done."""
     (out / "models").mkdir(parents=True, exist_ok=True)
-    for oid in seen:
-        link = out / "models" / f"{oid}.ply"
+    sources = [models / f"{oid}.ply" for oid in seen]
+    if others is not None:
+        sources += [p for p in sorted((others / "models").iterdir())
+                    if not (models / p.name).exists()]
+    for source in sources:
+        link = out / "models" / source.name
         if not link.exists():
-            os.symlink((models / link.name).resolve(), link)
+            os.symlink(source.resolve(), link)
     cache = out / "cache"
     for sub in ("shards", "rgbd"):
-        if not (cache / sub).exists():
-            shutil.copytree(full / "cache" / sub, cache / sub, copy_function=os.link)
+        (cache / sub).mkdir(parents=True, exist_ok=True)
+        for folder in (full, others):
+            for shard in (folder / "cache" / sub).glob("*.h5") if folder else ():
+                if not (cache / sub / shard.name).exists():
+                    os.link(shard, cache / sub / shard.name)
     summary = render_cache(out / "models", cache, RenderConfig(), RenderOptions(progress=False),
                            rgbd=RGBDConfig(views=rgbd_views))
     if not summary.ok:
@@ -59,6 +72,9 @@ def main() -> None:
     parser.add_argument("--full", type=Path, default=Path("real-bench"),
                         help="the out folder of benchmarks/real.py (its cache and model)")
     parser.add_argument("--out", type=Path, default=Path("transfer-bench"))
+    parser.add_argument("--others", type=Path, default=None,
+                        help="a catalogue folder of benchmarks/catalogue.py whose other "
+                             "models join the seen ones in training")
     parser.add_argument("--steps", type=int, default=700)
     parser.add_argument("--rgbd-views", type=int, default=40)
     parser.add_argument("--visib", type=float, default=0.5)
@@ -67,18 +83,24 @@ def main() -> None:
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
     seen = [f"obj_{oid:06d}" for oid in args.seen]
-    out = args.out / "_".join(str(oid) for oid in args.seen)
-    cache = seen_cache(args.full, args.data / "models", seen, out, args.rgbd_views)
+    out = args.out / ("_".join(str(oid) for oid in args.seen) + ("+others" if args.others else ""))
+    cache = seen_cache(args.full, args.data / "models", seen, out, args.rgbd_views, args.others)
     start = time.perf_counter()
     if not (out / "run" / MODEL_NAME).is_file():
         train(cache, out / "run", TrainConfig(steps=args.steps), progress=True)
-    print(f"trained on {', '.join(seen)}: {time.perf_counter() - start:.0f} s", flush=True)
+    trained_on = sorted(p.stem for p in (out / "models").iterdir())
+    print(f"trained on {len(trained_on)} models ({', '.join(trained_on)}): "
+          f"{time.perf_counter() - start:.0f} s", flush=True)
     export_repository(args.full / "cache", out / "run", out / "repository.h5", progress=False)
     instances, _ = load_bop(args.data)
     chosen = select_instances(instances, args.visib, args.every)
     summary = {}
+    full_run, full_repo = args.full / "run", args.full / "repository.h5"
+    if args.others is not None:
+        full_run, full_repo = (args.others / f"run-{args.steps}",
+                               args.others / f"repository-{args.steps}.h5")
     for name, run, repo in (("model of the seen", out / "run", out / "repository.h5"),
-                            ("model of all", args.full / "run", args.full / "repository.h5")):
+                            ("model of all", full_run, full_repo)):
         rows = run_evaluation(chosen, read_repository(repo), load_model(run), ("ours",),
                               EstimateConfig(), progress=False, workers=args.workers)["ours"]
         for label, keep in (("seen", True), ("unseen", False)):
