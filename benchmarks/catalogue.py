@@ -44,9 +44,10 @@ REAL = SHARED.parent
 PIX3D_BEDS = ("IKEA_MALM_2", "IKEA_MALM_3")
 
 
-def _link(target: Path, link: Path) -> None:
-    if not link.exists():
-        os.symlink(target.resolve(), link)
+def link(target: Path, at: Path) -> None:
+    """A symbolic link at `at` to `target`, unless one is there."""
+    if not at.exists():
+        os.symlink(target.resolve(), at)
 
 
 def catalogue_folder(size: int, data: Path, folder: Path) -> Path:
@@ -55,13 +56,13 @@ def catalogue_folder(size: int, data: Path, folder: Path) -> Path:
 
     folder.mkdir(parents=True, exist_ok=True)
     for ply in sorted((data / "models").glob("obj_*.ply")):
-        _link(ply, folder / ply.name)
+        link(ply, folder / ply.name)
     if size == 8:
         return folder
     if size != 22:
         raise SystemExit(f"--catalogues: 8 or 22, got {size}")
     for ply in sorted((REAL / "ycbv" / "models").glob("obj_*.ply")):
-        _link(ply, folder / f"ycbv_{ply.name}")  # LM-O has its own obj_000005
+        link(ply, folder / f"ycbv_{ply.name}")  # LM-O has its own obj_000005
     write_builtin_objects(folder)
     y_up_to_z_up = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
     for name in PIX3D_BEDS:
@@ -74,17 +75,19 @@ def catalogue_folder(size: int, data: Path, folder: Path) -> Path:
     return folder
 
 
-def rendered(models: Path, cache: Path, full: Path | None) -> float:
-    """Render `models` into `cache` (FULL's shards linked in first); seconds."""
-    if full is not None and (full / "cache" / "shards").is_dir():
-        for sub in ("shards", "rgbd"):
-            (cache / sub).mkdir(parents=True, exist_ok=True)
-            for shard in (full / "cache" / sub).glob("*.h5"):
+def rendered(models: Path, cache: Path, sources: list[Path | None], rgbd_views: int = 40,
+             progress: bool = True) -> float:
+    """Render `models` into `cache`, the shards of the benchmark folders `sources` (their
+    cache/) hard-linked in first, which rendering then finds done; seconds."""
+    for sub in ("shards", "rgbd"):
+        (cache / sub).mkdir(parents=True, exist_ok=True)
+        for source in filter(None, sources):
+            for shard in (source / "cache" / sub).glob("*.h5"):
                 if not (cache / sub / shard.name).exists():
                     os.link(shard, cache / sub / shard.name)
     start = time.perf_counter()
-    summary = render_cache(models, cache, RenderConfig(), RenderOptions(progress=True),
-                           rgbd=RGBDConfig(views=40))
+    summary = render_cache(models, cache, RenderConfig(), RenderOptions(progress=progress),
+                           rgbd=RGBDConfig(views=rgbd_views))
     if not summary.ok:
         raise SystemExit(f"rendering failed: {summary.failed}")
     return time.perf_counter() - start
@@ -140,7 +143,7 @@ def main() -> None:
     for size in args.catalogues:
         folder = args.out / f"catalogue-{size}"
         models = catalogue_folder(size, args.data, folder / "models")
-        seconds = rendered(models, folder / "cache", args.full)
+        seconds = rendered(models, folder / "cache", [args.full])
         print(f"catalogue {size}: {len(list(models.iterdir()))} models, render {seconds:.0f} s",
               flush=True)
         for steps in args.steps:

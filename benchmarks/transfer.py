@@ -21,20 +21,14 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
-import time
 from pathlib import Path
 
+from catalogue import evaluated, link, rendered, trained
 from real import SHARED
 
-from rgb2cad.cache.repository import read_repository
-from rgb2cad.model.checkpoint import MODEL_NAME, load_model
-from rgb2cad.model.train import TrainConfig, train
+from rgb2cad.model.train import TrainConfig
 from rgb2cad.pipeline.datasets import load_bop, select_instances
-from rgb2cad.pipeline.estimate import EstimateConfig
-from rgb2cad.pipeline.evaluate import markdown_table, run_evaluation, tables
-from rgb2cad.pipeline.export import export_repository
-from rgb2cad.pipeline.render import RenderConfig, RenderOptions, RGBDConfig, render_cache
+from rgb2cad.pipeline.evaluate import markdown_table, tables
 
 
 def seen_cache(full: Path, models: Path, seen: list[str], out: Path, rgbd_views: int,
@@ -48,21 +42,9 @@ def seen_cache(full: Path, models: Path, seen: list[str], out: Path, rgbd_views:
         sources += [p for p in sorted((others / "models").iterdir())
                     if not (models / p.name).exists()]
     for source in sources:
-        link = out / "models" / source.name
-        if not link.exists():
-            os.symlink(source.resolve(), link)
-    cache = out / "cache"
-    for sub in ("shards", "rgbd"):
-        (cache / sub).mkdir(parents=True, exist_ok=True)
-        for folder in (full, others):
-            for shard in (folder / "cache" / sub).glob("*.h5") if folder else ():
-                if not (cache / sub / shard.name).exists():
-                    os.link(shard, cache / sub / shard.name)
-    summary = render_cache(out / "models", cache, RenderConfig(), RenderOptions(progress=False),
-                           rgbd=RGBDConfig(views=rgbd_views))
-    if not summary.ok:
-        raise SystemExit(f"rendering failed: {summary.failed}")
-    return cache
+        link(source, out / "models" / source.name)
+    rendered(out / "models", out / "cache", [full, others], rgbd_views, progress=False)
+    return out / "cache"
 
 
 def main() -> None:
@@ -85,13 +67,10 @@ def main() -> None:
     seen = [f"obj_{oid:06d}" for oid in args.seen]
     out = args.out / ("_".join(str(oid) for oid in args.seen) + ("+others" if args.others else ""))
     cache = seen_cache(args.full, args.data / "models", seen, out, args.rgbd_views, args.others)
-    start = time.perf_counter()
-    if not (out / "run" / MODEL_NAME).is_file():
-        train(cache, out / "run", TrainConfig(steps=args.steps), progress=True)
+    seconds = trained(cache, out / "run", TrainConfig(steps=args.steps))
     trained_on = sorted(p.stem for p in (out / "models").iterdir())
-    print(f"trained on {len(trained_on)} models ({', '.join(trained_on)}): "
-          f"{time.perf_counter() - start:.0f} s", flush=True)
-    export_repository(args.full / "cache", out / "run", out / "repository.h5", progress=False)
+    print(f"trained on {len(trained_on)} models ({', '.join(trained_on)}): {seconds:.0f} s",
+          flush=True)
     instances, _ = load_bop(args.data)
     chosen = select_instances(instances, args.visib, args.every)
     summary = {}
@@ -101,8 +80,8 @@ def main() -> None:
                                args.others / f"repository-{args.steps}.h5")
     for name, run, repo in (("model of the seen", out / "run", out / "repository.h5"),
                             ("model of all", full_run, full_repo)):
-        rows = run_evaluation(chosen, read_repository(repo), load_model(run), ("ours",),
-                              EstimateConfig(), progress=False, workers=args.workers)["ours"]
+        # The repository of every model of FULL's cache: objects the model never saw too.
+        rows = evaluated(args.full / "cache", run, repo, chosen, args.workers)
         for label, keep in (("seen", True), ("unseen", False)):
             group = [r for r in rows if (r.instance.object_id in seen) == keep]
             summary[f"{name}, {label} objects"] = tables({"ours": group})["ours"]
