@@ -327,3 +327,26 @@ def test_only_the_starts_and_results_near_the_best_are_searched_further():
     assert len(within_share(pairs, 0.0)) == 5 and within_share([], 0.9) == []
     assert [s for _, s in within_share([(np.eye(4), 0.0), (np.eye(4), 0.0)], 0.8)] == [0, 0]
     assert (EdgeConfig().start_share, EdgeConfig().refine_share) == (0.8, 0.85)
+
+
+def test_the_shading_picks_the_rotation_and_the_edges_place_it():
+    """search.basin_winner: where the best shaded result turns within the basin of the
+    edges' best, the edges' pose leads with the best shaded score; a result turned further
+    wins as it is."""
+    import cv2
+
+    from rgb2cad.pipeline.estimate.search import Candidate, basin_winner
+
+    def posed(angle_deg: float, depth: float) -> np.ndarray:
+        pose = np.eye(4)
+        pose[:3, :3] = cv2.Rodrigues(np.array([0.0, np.radians(angle_deg), 0.0]))[0]
+        pose[2, 3] = depth
+        return pose
+
+    edges_best, near, far = posed(0, 1.0), posed(10, 1.05), posed(90, 1.0)
+    results = [Candidate(edges_best, 0.9), Candidate(near, 0.8), Candidate(far, 0.7)]
+    out = basin_winner(results, [(near, 0.6), (edges_best, 0.5), (far, 0.4)], np.radians(20))
+    assert out[0].cam_from_obj is edges_best and out[0].fit == 0.6
+    out = basin_winner(results, [(far, 0.7), (edges_best, 0.5)], np.radians(20))
+    assert out[0].cam_from_obj is far and out[0].fit == 0.7
+    assert basin_winner([], [], 0.3) == []

@@ -80,6 +80,36 @@ def local_search(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
     return search.best_pose, float(search.best), int(search.state[0])
 
 
+def moved_along_ray(cam_from_obj: np.ndarray, centre_obj: np.ndarray,
+                    factor: float) -> np.ndarray:
+    """The pose (4, 4) with the model's point centre_obj (3,) moved along its camera ray to
+    `factor` times its depth: the point projects where it did, the model `factor` times
+    farther (smaller in the image)."""
+    moved = np.array(cam_from_obj, dtype=np.float64)
+    centre_cam = moved[:3, :3] @ centre_obj + moved[:3, 3]
+    moved[:3, 3] = factor * centre_cam - moved[:3, :3] @ centre_obj
+    return moved
+
+
+def depth_scan(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
+               centre_obj: np.ndarray, span: float, steps: int,
+               start_score: float | None = None) -> tuple[np.ndarray, float]:
+    """The best-scoring of the pose and the poses moved along the centre's ray
+    (moved_along_ray) to 1 +- k span / steps times its depth, k = 1..steps: a pattern
+    search's depth moves halve from a coarse step and stop at the first local peak, and the
+    score along the ray has several. Returns (cam_from_obj (4, 4), its score); the pose
+    itself where no other scores higher (ties go to it)."""
+    best = np.array(cam_from_obj, dtype=np.float64)
+    value = float(score(best) if start_score is None else start_score)
+    for k in range(1, steps + 1):
+        for factor in (1 - k * span / steps, 1 + k * span / steps):
+            moved = moved_along_ray(cam_from_obj, centre_obj, factor)
+            moved_value = float(score(moved))
+            if moved_value > value:
+                best, value = moved, moved_value
+    return best, value
+
+
 def place_on_mask(vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,
                   centre_obj: np.ndarray, K: np.ndarray, image_size: int,
                   mask_cells: np.ndarray, reference_depth: float,

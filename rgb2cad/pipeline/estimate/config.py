@@ -100,6 +100,11 @@ class EdgeConfig:
     # With the region in the score, 40 left it unconverged; 60 scored the LM-O development
     # set instance for instance as 80 did, and the demo's views 96 of 108 against 97.
     refine_evaluations: int = 60
+    # The winner is then moved along its ray to where the sharp score peaks within
+    # +- depth_span of its depth, depth_steps a side (0: not): the pattern search's depth
+    # moves stop at the first peak (docs/method.md, "Shading and depth").
+    depth_span: float = 0.08
+    depth_steps: int = 8
     # Tolerance of the broad and sharp stages, px of the 256 px crop: a real photo's object
     # of 40-100 px is upsampled 2-3 times, and its annotation, its scan and its edges agree
     # to a pixel or two of the photo (4 / 2 px lost a tenth of LM-O's poses).
@@ -133,6 +138,24 @@ class RegionConfig:
     # The edge templates' best matches ranked by their score x region ** power before the
     # distinct ones are kept: the templates' edges alone rank a half-turned thin tool alike.
     rank_templates: bool = True
+
+
+@dataclass(frozen=True)
+class ShadingConfig:
+    """The shading agreement of a pose (geometry.shading): R^2 of the crop's colours fitted
+    by the model's normals there, on the detector's mask (no mask: not used). The edge
+    search ranks its aligned starts, its searched poses and its results by
+    their score x max(floor, agreement) ** power; 0 switches it off."""
+
+    # 1 turned more rotations right but chose worse depths (docs/method.md).
+    power: float = 0.5
+    floor: float = 0.05
+    erode_px: int = 1  # px (of `side`) inside the silhouette's rim
+    side: int = 128  # the crop reduced to this side: the shading varies slowly
+    # The shading picks among the results' rotations, not their depth: the best shaded
+    # result within this many degrees of the edges' best yields to the latter
+    # (search.basin_winner).
+    basin_deg: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -203,6 +226,7 @@ class EstimateConfig:
     search: SearchConfig = field(default_factory=SearchConfig)
     edges: EdgeConfig = field(default_factory=EdgeConfig)
     region: RegionConfig = field(default_factory=RegionConfig)
+    shading: ShadingConfig = field(default_factory=ShadingConfig)
     templates: TemplateConfig = field(default_factory=TemplateConfig)
     locate: LocateConfig = field(default_factory=LocateConfig)
     catalogue: CatalogueConfig = field(default_factory=CatalogueConfig)

@@ -52,6 +52,7 @@ class PhotoFeatures:
     crop: np.ndarray | None = None  # (S, S, 3) uint8 the colour network input (none for depth)
     box: tuple | None = None  # (x0, y0, x1, y1) the object's box in the crop, px; None: none
     edge_canny: tuple[float, float] = EdgeConfig.canny  # Canny's, for edge_field
+    mask_crop: np.ndarray | None = None  # (S, S) bool a detector's mask in the crop; None: none
 
     def cached(self, key, compute: Callable[[], object]):
         """score_cache[key], computed by compute() the first time. Searches in several threads
@@ -188,7 +189,10 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                          # (h, w, D) in memory order: the fits read it as (h * w, D).
                          out["desc"][0].permute(1, 2, 0).contiguous().cpu().numpy(),
                          crop=None if is_depth else crop, box=_box_in_crop(bbox, crop_from_image),
-                         edge_canny=config.edges.canny)
+                         edge_canny=config.edges.canny,
+                         mask_crop=None if mask is None or config.mask.weight <= 0 else
+                         warp(mask.astype(np.float32), crop_from_image, config.size,
+                              nearest=False) > 0.5)
 
 
 def _box_in_crop(bbox: Box | None, crop_from_image: np.ndarray) -> Box | None:

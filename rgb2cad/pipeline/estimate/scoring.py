@@ -7,10 +7,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import cv2
 import numpy as np
 
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.crop import scale_crop_matrix
+from rgb2cad.geometry.depth_raster import depth_map
 from rgb2cad.geometry.edges import (
     MeshEdges,
     chance_agreement,
@@ -30,6 +32,7 @@ from rgb2cad.geometry.search_kernels import (
     fit_pose_score,
     fit_pose_search,
 )
+from rgb2cad.geometry.shading import shading_agreement
 from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
@@ -168,6 +171,39 @@ def region_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np
     agreement = (_compiled_silhouette(features, repo, cam_from_obj, band)[1] if raster is None
                  else region_agreement(features.colour_bins, raster, band))
     return agreement ** config.region.power
+
+
+def shading_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
+                config: EstimateConfig) -> float:
+    """max(ShadingConfig.floor, shading agreement) ** power of a pose on the colour crop
+    (geometry.shading), at ShadingConfig.side px (the model's depth drawn from repo's
+    outline) on the detector's mask; 1 where it does not apply (power 0, no mask, a depth
+    map, no outline): without a mask, occluders and the background inside a silhouette
+    count as the object, and the shading lost 0.08 Acc_pi/6 on LM-O's annotated boxes."""
+    settings = config.shading
+    if (settings.power <= 0 or features.crop is None or features.mask_crop is None
+            or len(repo.outline_faces) == 0):
+        return 1.0
+    image, K, visible = _shading_inputs(features, settings.side)
+    depth = depth_map(repo.outline_vertices, repo.outline_faces, K, cam_from_obj,
+                      settings.side, settings.side, repo.outline_winding)
+    agreement = shading_agreement(image, depth, K, visible, settings.erode_px)
+    return max(settings.floor, agreement) ** settings.power
+
+
+def _shading_inputs(features: PhotoFeatures, side: int) -> tuple:
+    """The colour crop (side, side, 3) float, its intrinsics (3, 3) and the detector's mask
+    (side, side) bool or None, at `side` px (reduced by area), once a photo."""
+    def gathered() -> tuple:
+        image = cv2.resize(features.crop.astype(np.float32), (side, side),
+                           interpolation=cv2.INTER_AREA)
+        mask = None if features.mask_crop is None else cv2.resize(
+            features.mask_crop.astype(np.float32), (side, side),
+            interpolation=cv2.INTER_AREA) > 0.5
+        return image, scale_crop_matrix(0.0, 0.0, features.crop.shape[0], side) @ \
+            features.K_crop, mask
+
+    return features.cached(("shading", side), gathered)
 
 
 def _evidence_norm(features: PhotoFeatures) -> float:

@@ -11,12 +11,17 @@ import numpy as np
 from rgb2cad.cache.repository import ObjectRepository
 from rgb2cad.geometry.edge_templates import match_templates, template_pose
 from rgb2cad.geometry.edges import MeshEdges, align_edges
-from rgb2cad.geometry.pose_search import local_search, place_views_on_mask
+from rgb2cad.geometry.pose_search import depth_scan, local_search, place_views_on_mask
 from rgb2cad.geometry.viewpoint import geodesic_distances
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
 from rgb2cad.pipeline.estimate.outline import OutlineCache
-from rgb2cad.pipeline.estimate.scoring import edge_scorer, hidden_edge_depth, region_fit
+from rgb2cad.pipeline.estimate.scoring import (
+    edge_scorer,
+    hidden_edge_depth,
+    region_fit,
+    shading_fit,
+)
 from rgb2cad.pipeline.estimate.workers import Workers, workers_for
 
 
@@ -142,16 +147,54 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                                       angle=np.radians(5.0), shift=0.01)
         return Candidate(pose, score)
 
-    starts = workers.map(aligned, [c.cam_from_obj for c in pool])
+    def shaded(poses_scores: list) -> list:
+        # Times the shading agreement, best first (ShadingConfig); as they are without it.
+        if config.shading.power <= 0:
+            return poses_scores
+        factors = workers.map(lambda ps: shading_fit(features, repo, ps[0], config),
+                              poses_scores)
+        return sorted(((pose, score * f) for (pose, score), f in
+                       zip(poses_scores, factors, strict=True)),
+                      key=lambda pose_score: pose_score[1], reverse=True)
+
+    starts = shaded(workers.map(aligned, [c.cam_from_obj for c in pool]))
     if settings.starts > 0:
         starts = sorted(starts, key=lambda pose_score: pose_score[1],
                         reverse=True)[:settings.starts]
     starts = within_share(starts, settings.start_share)
+    # A shaded start's score is not its broad score: the search then scores it anew.
+    known = config.shading.power <= 0
     found = workers.map(lambda pose_score: local_search(
-        broad, pose_score[0], centre, settings.evaluations, start_score=pose_score[1])[:2],
-        starts)
-    found.sort(key=lambda pose_score: pose_score[1], reverse=True)
-    return workers.map(refined, within_share(found[:settings.keep], settings.refine_share))
+        broad, pose_score[0], centre, settings.evaluations,
+        start_score=pose_score[1] if known else None)[:2], starts)
+    found = shaded(found)
+    results = workers.map(refined, within_share(found[:settings.keep], settings.refine_share))
+    out = basin_winner(results, shaded([(c.cam_from_obj, c.fit) for c in results]),
+                       np.radians(config.shading.basin_deg))
+    if settings.depth_span > 0 and out:
+        # The winner's depth by the sharp score alone: a pattern search's depth moves stop
+        # at the first peak along the ray, and the shading must not set the depth.
+        pose, _ = depth_scan(sharp, out[0].cam_from_obj, centre, settings.depth_span,
+                             settings.depth_steps)
+        out[0] = Candidate(pose, out[0].fit)
+    return out
+
+
+def basin_winner(results: list[Candidate], shaded: list[tuple[np.ndarray, float]],
+                 basin: float) -> list[Candidate]:
+    """The edge search's results with their shaded scores (best first): where the best
+    shaded pose's rotation lies within `basin` radians of the best unshaded result's, that
+    result (the edges' pose, whose depth the shading does not move) takes the lead with
+    the best shaded score. So the shading picks the rotation and the edges place it."""
+    if not results or not shaded:
+        return [Candidate(pose, score) for pose, score in shaded]
+    edges_best = max(results, key=lambda c: c.fit).cam_from_obj
+    pose, score = shaded[0]
+    near = geodesic_distances(edges_best[:3, :3], pose[None, :3, :3])[0] < basin
+    out = [Candidate(p, s) for p, s in shaded]
+    if near:
+        out[0] = Candidate(edges_best, score)
+    return out
 
 
 def within_share(poses_scores: list[tuple[np.ndarray, float]],
