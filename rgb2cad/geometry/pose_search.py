@@ -92,15 +92,14 @@ def moved_along_ray(cam_from_obj: np.ndarray, centre_obj: np.ndarray,
 
 
 def depth_scan(score: Callable[[np.ndarray], float], cam_from_obj: np.ndarray,
-               centre_obj: np.ndarray, span: float, steps: int,
-               start_score: float | None = None) -> tuple[np.ndarray, float]:
+               centre_obj: np.ndarray, span: float, steps: int) -> tuple[np.ndarray, float]:
     """The best-scoring of the pose and the poses moved along the centre's ray
     (moved_along_ray) to 1 +- k span / steps times its depth, k = 1..steps: a pattern
     search's depth moves halve from a coarse step and stop at the first local peak, and the
     score along the ray has several. Returns (cam_from_obj (4, 4), its score); the pose
     itself where no other scores higher (ties go to it)."""
     best = np.array(cam_from_obj, dtype=np.float64)
-    value = float(score(best) if start_score is None else start_score)
+    value = float(score(best))
     for k in range(1, steps + 1):
         for factor in (1 - k * span / steps, 1 + k * span / steps):
             moved = moved_along_ray(cam_from_obj, centre_obj, factor)

@@ -110,9 +110,14 @@ def mask_coverage(mask: np.ndarray, crop_from_image: np.ndarray, size: int,
                   cells: int) -> np.ndarray:
     """(cells, cells) the share of each cell of the size px crop that a mask (H, W) bool of
     the image covers."""
-    crop = warp(mask.astype(np.float32), crop_from_image, size, nearest=False)
-    stride = size // cells
-    return crop.reshape(cells, stride, cells, stride).mean(axis=(1, 3))
+    return cell_shares(warp(mask.astype(np.float32), crop_from_image, size, nearest=False),
+                       cells)
+
+
+def cell_shares(crop_mask: np.ndarray, cells: int) -> np.ndarray:
+    """(cells, cells) the mean of a square (S, S) map over each cell of a cells x cells grid."""
+    stride = crop_mask.shape[0] // cells
+    return crop_mask.reshape(cells, stride, cells, stride).mean(axis=(1, 3))
 
 
 def _masked(prob: torch.Tensor, coverage: np.ndarray, config: EstimateConfig
@@ -164,8 +169,10 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
     matching = config.matching
     prob_map = out["prob"][0]
     choose_by = prob_map
+    mask_crop = None  # the mask in the crop, warped once for the fits and the shading
     if mask is not None and config.mask.weight > 0:
-        coverage = mask_coverage(mask, crop_from_image, config.size, prob_map.shape[-1])
+        mask_crop = warp(mask.astype(np.float32), crop_from_image, config.size, nearest=False)
+        coverage = cell_shares(mask_crop, prob_map.shape[-1])
         choose_by, fit_map = _masked(prob_map, coverage, config)
         prob_map = torch.as_tensor(fit_map, device=prob_map.device)
     prob = out["prob"][0].flatten()
@@ -190,9 +197,7 @@ def photo_features(model: LoadedModel, image: np.ndarray, K: np.ndarray,
                          out["desc"][0].permute(1, 2, 0).contiguous().cpu().numpy(),
                          crop=None if is_depth else crop, box=_box_in_crop(bbox, crop_from_image),
                          edge_canny=config.edges.canny,
-                         mask_crop=None if mask is None or config.mask.weight <= 0 else
-                         warp(mask.astype(np.float32), crop_from_image, config.size,
-                              nearest=False) > 0.5)
+                         mask_crop=None if mask_crop is None else mask_crop > 0.5)
 
 
 def _box_in_crop(bbox: Box | None, crop_from_image: np.ndarray) -> Box | None:

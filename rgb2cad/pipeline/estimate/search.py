@@ -148,19 +148,17 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
         return Candidate(pose, score)
 
     def shaded(poses_scores: list) -> list:
-        # Times the shading agreement, best first (ShadingConfig); as they are without it.
-        if config.shading.power <= 0:
-            return poses_scores
-        factors = workers.map(lambda ps: shading_fit(features, repo, ps[0], config),
-                              poses_scores)
-        return sorted(((pose, score * f) for (pose, score), f in
-                       zip(poses_scores, factors, strict=True)),
-                      key=lambda pose_score: pose_score[1], reverse=True)
+        # Best first, times the shading agreement (ShadingConfig) where it is on.
+        if config.shading.power > 0:
+            factors = workers.map(lambda ps: shading_fit(features, repo, ps[0], config),
+                                  poses_scores)
+            poses_scores = [(pose, score * f) for (pose, score), f in
+                            zip(poses_scores, factors, strict=True)]
+        return sorted(poses_scores, key=lambda pose_score: pose_score[1], reverse=True)
 
     starts = shaded(workers.map(aligned, [c.cam_from_obj for c in pool]))
     if settings.starts > 0:
-        starts = sorted(starts, key=lambda pose_score: pose_score[1],
-                        reverse=True)[:settings.starts]
+        starts = starts[:settings.starts]
     starts = within_share(starts, settings.start_share)
     # A shaded start's score is not its broad score: the search then scores it anew.
     known = config.shading.power <= 0
