@@ -5,7 +5,7 @@ import numpy as np
 
 from rgb2cad.geometry.depth_raster import depth_map
 from rgb2cad.geometry.pose_search import depth_scan, moved_along_ray
-from rgb2cad.geometry.shading import camera_normals, shading_agreement
+from rgb2cad.geometry.shading import shading_agreement, shading_region
 from rgb2cad.geometry.viewpoint import look_at_pose
 
 K = np.array([[200.0, 0, 63.5], [0, 200.0, 63.5], [0, 0, 1]])
@@ -18,13 +18,15 @@ def _plane_depth(a: float, b: float, c: float, size: int = 32) -> np.ndarray:
     return -1.0 / (rays @ np.array([a, b, c]))
 
 
-def test_the_normals_of_a_plane_are_its_normal_facing_the_camera():
-    n = np.array([0.3, -0.2, -1.0])
-    normals, valid = camera_normals(_plane_depth(*n), K)
-    np.testing.assert_allclose(normals[valid], np.broadcast_to(n / np.linalg.norm(n),
-                                                               (int(valid.sum()), 3)),
-                               atol=1e-9)
-    assert not valid[0].any() and not valid[:, -1].any() and valid[1:-1, 1:-1].all()
+def _normals(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The depth branch's normals (H, W, 3) of a depth map (H, W) and where they are valid."""
+    import torch
+
+    from rgb2cad.model.encoding import depth_to_normals
+
+    normals = depth_to_normals(torch.from_numpy(depth)[None], torch.from_numpy(K)[None])
+    normals = normals[0].permute(1, 2, 0).numpy()
+    return normals, np.abs(normals).sum(-1) > 0
 
 
 def _sphere_view():
@@ -34,7 +36,41 @@ def _sphere_view():
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.5)
     pose = look_at_pose(np.zeros(3), 3.0, 0.3, 0.2, 0.0, "z")
     depth = depth_map(np.asarray(sphere.vertices), np.asarray(sphere.faces), K, pose, 128, 128)
-    return depth, camera_normals(depth, K)
+    return depth, _normals(depth)
+
+
+def _reference_agreement(image, depth, region) -> float:
+    """shading_agreement by its definition: numpy's least squares on the depth branch's
+    normals, the region's pixels without one unexplained."""
+    normals, valid = _normals(depth)
+    covered = region & valid
+    colours = image[region]
+    total = ((colours - colours.mean(0)) ** 2).sum()
+    design = np.concatenate([np.ones((int(covered.sum()), 1)), normals[covered]], axis=1)
+    coef, *_ = np.linalg.lstsq(design, image[covered], rcond=None)
+    residual = ((image[covered] - design @ coef) ** 2).sum()
+    unexplained = ((image[region & ~covered] - colours.mean(0)) ** 2).sum()
+    return float(np.clip(1 - (residual + unexplained) / total, 0, 1))
+
+
+def test_the_compiled_agreement_is_the_least_squares_fit_on_the_depth_branchs_normals():
+    """A plane's normals are its normal; on a sphere seen through a mask that holes and
+    overhangs it, the compiled fit gives numpy's least squares answer."""
+    n = np.array([0.3, -0.2, -1.0])
+    normals, valid = _normals(_plane_depth(*n))
+    np.testing.assert_allclose(normals[valid], np.broadcast_to(n / np.linalg.norm(n),
+                                                               (int(valid.sum()), 3)), atol=1e-9)
+    depth, (normals, valid) = _sphere_view()
+    rng = np.random.default_rng(1)
+    shade = np.clip(normals @ np.array([0.2, -0.5, -0.8]), 0, None)
+    image = np.stack([50 + 120 * shade, 30 + 90 * shade ** 2, 20 + 40 * shade], -1)
+    image = image + rng.normal(0, 8, image.shape)
+    region = shading_region(np.roll(depth > 0, 6, axis=1), 1)
+    region[60:70, 60:70] = False
+    expected = _reference_agreement(image, depth, region)
+    assert 0.3 < expected < 0.95
+    assert abs(shading_agreement(image, depth, K, region=region) - expected) < 1e-9
+    assert abs(shading_agreement(image, depth, K, region > 0, erode_px=0) - expected) < 1e-9
 
 
 def test_colours_drawn_from_the_normals_agree_fully_and_noise_does_not():

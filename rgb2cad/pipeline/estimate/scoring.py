@@ -32,7 +32,7 @@ from rgb2cad.geometry.search_kernels import (
     fit_pose_score,
     fit_pose_search,
 )
-from rgb2cad.geometry.shading import shading_agreement
+from rgb2cad.geometry.shading import shading_agreement, shading_region
 from rgb2cad.geometry.silhouette import cell_coverage, silhouette_raster, soft_iou
 from rgb2cad.pipeline.estimate.config import EstimateConfig
 from rgb2cad.pipeline.estimate.features import PhotoFeatures
@@ -184,26 +184,27 @@ def shading_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: n
     if (settings.power <= 0 or features.crop is None or features.mask_crop is None
             or len(repo.outline_faces) == 0):
         return 1.0
-    image, K, visible = _shading_inputs(features, settings.side)
+    image, K, region = _shading_inputs(features, settings.side, settings.erode_px)
     depth = depth_map(repo.outline_vertices, repo.outline_faces, K, cam_from_obj,
                       settings.side, settings.side, repo.outline_winding)
-    agreement = shading_agreement(image, depth, K, visible, settings.erode_px)
+    agreement = shading_agreement(image, depth, K, region=region)
     return max(settings.floor, agreement) ** settings.power
 
 
-def _shading_inputs(features: PhotoFeatures, side: int) -> tuple:
-    """The colour crop (side, side, 3) float, its intrinsics (3, 3) and the detector's mask
-    (side, side) bool or None, at `side` px (reduced by area), once a photo."""
+def _shading_inputs(features: PhotoFeatures, side: int, erode_px: int) -> tuple:
+    """The colour crop (side, side, 3) float64, its intrinsics (3, 3) and the pixels the
+    shading compares (side, side) bool (the detector's mask eroded by erode_px,
+    geometry.shading.shading_region), at `side` px (reduced by area), once a photo."""
     def gathered() -> tuple:
         image = cv2.resize(features.crop.astype(np.float32), (side, side),
-                           interpolation=cv2.INTER_AREA)
-        mask = None if features.mask_crop is None else cv2.resize(
-            features.mask_crop.astype(np.float32), (side, side),
-            interpolation=cv2.INTER_AREA) > 0.5
+                           interpolation=cv2.INTER_AREA).astype(np.float64)
+        mask = cv2.resize(features.mask_crop.astype(np.float32), (side, side),
+                          interpolation=cv2.INTER_AREA) > 0.5
+        region = shading_region(mask, erode_px)
         return image, scale_crop_matrix(0.0, 0.0, features.crop.shape[0], side) @ \
-            features.K_crop, mask
+            features.K_crop, region
 
-    return features.cached(("shading", side), gathered)
+    return features.cached(("shading", side, erode_px), gathered)
 
 
 def _evidence_norm(features: PhotoFeatures) -> float:
