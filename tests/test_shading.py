@@ -2,6 +2,7 @@
 answers: normals of a plane and a sphere, shading drawn from a model's own normals."""
 
 import numpy as np
+import pytest
 
 from rgb2cad.geometry.depth_raster import depth_map
 from rgb2cad.geometry.pose_search import depth_scan, moved_along_ray
@@ -39,14 +40,23 @@ def _sphere_view():
     return depth, _normals(depth)
 
 
-def _reference_agreement(image, depth, region) -> float:
-    """shading_agreement by its definition: numpy's least squares on the depth branch's
-    normals, the region's pixels without one unexplained."""
+def _harmonics(normals: np.ndarray, order: int) -> np.ndarray:
+    """The real spherical harmonics (N, 4 or 9) of unit normals (N, 3), up to scale."""
+    n0, n1, n2 = normals.T
+    terms = [np.ones_like(n0), n0, n1, n2]
+    if order == 2:
+        terms += [n0 * n1, n0 * n2, n1 * n2, n0 ** 2 - n1 ** 2, 3 * n2 ** 2 - 1]
+    return np.stack(terms, axis=1)
+
+
+def _reference_agreement(image, depth, region, order: int = 1) -> float:
+    """shading_agreement by its definition: numpy's least squares on the harmonics of the
+    depth branch's normals, the region's pixels without one unexplained."""
     normals, valid = _normals(depth)
     covered = region & valid
     colours = image[region]
     total = ((colours - colours.mean(0)) ** 2).sum()
-    design = np.concatenate([np.ones((int(covered.sum()), 1)), normals[covered]], axis=1)
+    design = _harmonics(normals[covered], order)
     coef, *_ = np.linalg.lstsq(design, image[covered], rcond=None)
     residual = ((image[covered] - design @ coef) ** 2).sum()
     unexplained = ((image[region & ~covered] - colours.mean(0)) ** 2).sum()
@@ -71,6 +81,21 @@ def test_the_compiled_agreement_is_the_least_squares_fit_on_the_depth_branchs_no
     assert 0.3 < expected < 0.95
     assert abs(shading_agreement(image, depth, K, region=region) - expected) < 1e-9
     assert abs(shading_agreement(image, depth, K, region > 0, erode_px=0) - expected) < 1e-9
+    second = _reference_agreement(image, depth, region, order=2)
+    assert expected < second < 0.95
+    assert abs(shading_agreement(image, depth, K, region=region, order=2) - second) < 1e-9
+
+
+def test_the_second_order_fits_a_light_the_first_cannot():
+    """Colours quadratic in the normal (a light from two sides, a wide source) lie in the
+    second order's span: it explains them fully, the first order hardly."""
+    depth, (normals, valid) = _sphere_view()
+    image = np.repeat((120 + 80 * (normals[..., 0] ** 2 - normals[..., 1] ** 2)
+                       + 60 * normals[..., 0] * normals[..., 2])[..., None], 3, axis=-1)
+    assert shading_agreement(image, depth, K, order=2) > 0.99
+    assert shading_agreement(image, depth, K, order=1) < 0.5
+    with pytest.raises(ValueError, match="order 3"):
+        shading_agreement(image, depth, K, order=3)
 
 
 def test_colours_drawn_from_the_normals_agree_fully_and_noise_does_not():

@@ -23,23 +23,28 @@ def shading_region(base: np.ndarray, erode_px: int = 2) -> np.ndarray:
 
 def shading_agreement(image: np.ndarray, depth: np.ndarray, K: np.ndarray,
                       visible: np.ndarray | None = None, erode_px: int = 2,
-                      min_pixels: int = 50, region: np.ndarray | None = None) -> float:
-    """R^2 of the least-squares fit of the colours (H, W, C) by an affine function of the
-    normals of the depth map (H, W) seen through K (3, 3), per channel (a distant light and
-    an ambient term: colour = a + b . n). It runs over shading_region of `visible` (H, W)
-    bool (a detector's mask) or, without one, of the depth's silhouette; or over `region`
-    (H, W) bool where the caller has it (with a mask it does not depend on the pose). The
-    normals are central differences of the back-projected depth, valid where a pixel and
-    its four neighbours are seen (the depth branch's, model.encoding). The region's pixels
-    without a valid normal count as unexplained: with a detector's mask, which occluders do
-    not enter, a pose is not rewarded for a smaller silhouette that sees only the smooth
-    middle of the object. In [0, 1]; 0 where fewer than min_pixels are explained or the
-    colours do not vary."""
+                      min_pixels: int = 50, region: np.ndarray | None = None,
+                      order: int = 1) -> float:
+    """R^2 of the least-squares fit of the colours (H, W, C) by the spherical harmonics of
+    the normals of the depth map (H, W) seen through K (3, 3) up to `order`, per channel:
+    order 1 is an affine function (a distant light and an ambient term: colour = a + b . n),
+    order 2 adds the five quadratic terms, which a diffuse surface's irradiance under any
+    distant lighting nearly lies in (geometry.shading_kernels). It runs over
+    shading_region of `visible` (H, W) bool (a detector's mask) or, without one, of the
+    depth's silhouette; or over `region` (H, W) bool where the caller has it (with a mask
+    it does not depend on the pose). The normals are central differences of the
+    back-projected depth, valid where a pixel and its four neighbours are seen (the depth
+    branch's, model.encoding). The region's pixels without a valid normal count as
+    unexplained: with a detector's mask, which occluders do not enter, a pose is not
+    rewarded for a smaller silhouette that sees only the smooth middle of the object. In
+    [0, 1]; 0 where fewer than min_pixels are explained or the colours do not vary."""
+    if order not in (1, 2):
+        raise ValueError(f"shading order {order}: the fit knows orders 1 and 2")
     if region is None:
         region = shading_region(depth > 0 if visible is None else visible, erode_px)
     total, unexplained, gram, moments, squares, count = shading_sums(
         np.ascontiguousarray(image, dtype=np.float64), np.ascontiguousarray(depth, np.float64),
-        np.asarray(K, np.float64), np.ascontiguousarray(region))
+        np.asarray(K, np.float64), np.ascontiguousarray(region), order)
     if count < min_pixels or total <= 1e-9:
         return 0.0
     # Any least-squares solution of the normal equations leaves this residual, so a

@@ -11,14 +11,16 @@ from numba import njit
 
 @njit(cache=True, nogil=True)
 def shading_sums(image: np.ndarray, depth: np.ndarray, K: np.ndarray,
-                 region: np.ndarray) -> tuple:
-    """The sums of the fit colour = a + b . n over the pixels of region (H, W) bool whose
-    normals (central differences of depth (H, W) back-projected through K (3, 3), as
-    geometry.shading.camera_normals) are valid: (total, unexplained, gram (4, 4), moments
-    (4, C), squares (C,), count). The colours (H, W, C) are taken about the region's mean;
-    total is their spread over the region, unexplained the spread of the region's pixels
-    without a valid normal, gram and moments the normal equations' X^T X and X^T y of the
-    others (count of them), squares their sum of y^2 per channel."""
+                 region: np.ndarray, order: int = 1) -> tuple:
+    """The sums of the fit of the colours by the real spherical harmonics of the normal n up
+    to `order` (1: 1, n (T = 4 terms); 2: those and n0 n1, n0 n2, n1 n2, n0^2 - n1^2,
+    3 n2^2 - 1 (T = 9)) over the pixels of region (H, W) bool whose normals (central
+    differences of depth (H, W) back-projected through K (3, 3), the depth branch's of
+    model.encoding) are valid: (total, unexplained, gram (T, T), moments (T, C), squares
+    (C,), count). The colours (H, W, C) are taken about the region's mean; total is their
+    spread over the region, unexplained the spread of the region's pixels without a valid
+    normal, gram and moments the normal equations' X^T X and X^T y of the others (count of
+    them), squares their sum of y^2 per channel."""
     h, w = depth.shape
     channels = image.shape[2]
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -34,11 +36,12 @@ def shading_sums(image: np.ndarray, depth: np.ndarray, K: np.ndarray,
         mean /= pixels
     total = 0.0
     unexplained = 0.0
-    gram = np.zeros((4, 4))
-    moments = np.zeros((4, channels))
+    terms = 4 if order == 1 else 9
+    gram = np.zeros((terms, terms))
+    moments = np.zeros((terms, channels))
     squares = np.zeros(channels)
     colour = np.zeros(channels)
-    design = np.zeros(4)
+    design = np.zeros(terms)
     count = 0
     for y in range(h):
         for x in range(w):
@@ -67,9 +70,13 @@ def shading_sums(image: np.ndarray, depth: np.ndarray, K: np.ndarray,
             n1 = dv2 * du0 - dv0 * du2
             n2 = dv0 * du1 - dv1 * du0
             norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) + 1e-12
-            design[0], design[1], design[2], design[3] = 1.0, n0 / norm, n1 / norm, n2 / norm
-            for i in range(4):
-                for j in range(4):
+            n0, n1, n2 = n0 / norm, n1 / norm, n2 / norm
+            design[0], design[1], design[2], design[3] = 1.0, n0, n1, n2
+            if order > 1:
+                design[4], design[5], design[6] = n0 * n1, n0 * n2, n1 * n2
+                design[7], design[8] = n0 * n0 - n1 * n1, 3.0 * n2 * n2 - 1.0
+            for i in range(terms):
+                for j in range(terms):
                     gram[i, j] += design[i] * design[j]
                 for c in range(channels):
                     moments[i, c] += design[i] * colour[c]

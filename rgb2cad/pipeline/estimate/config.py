@@ -143,19 +143,24 @@ class RegionConfig:
 @dataclass(frozen=True)
 class ShadingConfig:
     """The shading agreement of a pose (geometry.shading): R^2 of the crop's colours fitted
-    by the model's normals there, on the detector's mask (no mask: not used). The edge
-    search ranks its aligned starts, its searched poses and its results by
-    their score x max(floor, agreement) ** power; 0 switches it off."""
+    by the model's normals there (their spherical harmonics up to `order`), on the
+    detector's mask (no mask: not used). The edge search ranks its aligned starts, its
+    searched poses and its results by their score x max(floor, agreement) ** power; 0
+    switches it off."""
 
     # 1 turned more rotations right but chose worse depths (docs/method.md).
     power: float = 0.5
     floor: float = 0.05
-    erode_px: int = 1  # px (of `side`) inside the silhouette's rim
+    erode_px: int = 2  # px (of `side`) inside the mask's rim
     side: int = 128  # the crop reduced to this side: the shading varies slowly
     # The shading picks among the results' rotations, not their depth: the best shaded
     # result within this many degrees of the edges' best yields to the latter
     # (search.basin_winner).
     basin_deg: float = 20.0
+    # The spherical harmonics of the normals the colours are fitted by: 1, a distant light
+    # and an ambient term; 2, any distant lighting of a diffuse surface (nearly), which
+    # scored 0.006-0.009 more of the BOP mean on LM-O (docs/method.md).
+    order: int = 2
 
 
 @dataclass(frozen=True)

@@ -187,7 +187,7 @@ def shading_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: n
     image, K, region = _shading_inputs(features, settings.side, settings.erode_px)
     depth = depth_map(repo.outline_vertices, repo.outline_faces, K, cam_from_obj,
                       settings.side, settings.side, repo.outline_winding)
-    agreement = shading_agreement(image, depth, K, region=region)
+    agreement = shading_agreement(image, depth, K, region=region, order=settings.order)
     return max(settings.floor, agreement) ** settings.power
 
 
