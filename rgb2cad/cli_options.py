@@ -89,18 +89,18 @@ HYPOTHESIS_OPTIONS = _stack(
         "--search-candidates", type=click.IntRange(min=0), default=3, show_default=True,
         help="With --verify: the repository views' rotations, placed on the keypoint map, join "
              "the PnP hypotheses, and this many best-fitting candidates are refined by a local "
-             "search of the fit (50 fits each); 0 switches the search off."),
+             "search of the fit (30 fits each); 0 switches the search off."),
     click.option(
         "--edge-candidates", type=click.IntRange(min=0), default=3, show_default=True,
         help="With the search, on colour photos: this many best-fitting distinct candidates, "
              "aligned by edge ICP, are searched again for the fit to the power 0.25 times the "
              "evidence of the photo's edges, against chance, at the model's visible contour "
              "and crease edges, times the squared agreement of its silhouette with the photo's "
-             "colours (with the edge templates' starts, the 6 best aligned, those within "
+             "colours (with the edge templates' starts, the 8 best aligned, those within "
              "0.8 of the best score, get 20 scores each, then the 3 best, within 0.85, 60 "
              "more); 0 switches the edge search off."),
     click.option(
-        "--template-candidates", type=click.IntRange(min=0), default=8, show_default=True,
+        "--template-candidates", type=click.IntRange(min=0), default=12, show_default=True,
         help="With the edge search, on photos with an object box: the model's edges seen "
              "from 400 directions over the sphere at 72 turns each, fitted to the box and "
              "scored on the photo's edges; this many best distinct ones join the edge "

@@ -12,6 +12,18 @@ def test_cli_reference_is_up_to_date():
         "docs/cli.md is stale: run `python -m rgb2cad.cli_docs > docs/cli.md`"
 
 
+def test_the_command_lines_estimate_defaults_are_the_configs():
+    """estimate's and evaluate's options left alone give EstimateConfig's defaults (the
+    options repeat them for --help)."""
+    from rgb2cad.cli import main
+    from rgb2cad.cli_configs import estimate_config
+    from rgb2cad.pipeline.estimate import EstimateConfig
+
+    for command in ("estimate", "evaluate"):
+        defaults = {p.name: p.default for p in main.commands[command].params}
+        assert estimate_config(defaults) == EstimateConfig(), command
+
+
 def test_every_module_named_in_the_method_page_exists():
     import importlib
     import re

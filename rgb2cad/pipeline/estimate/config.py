@@ -61,9 +61,10 @@ class SearchConfig:
     candidates switches the search (placements, edges and templates included) off."""
 
     candidates: int = 3
-    # 50 scored the LM-O development set as 150 did, in a third of the fits
-    # (docs/benchmarks.md).
-    evaluations: int = 50
+    # 50 scored the LM-O development set as 150 did, in a third of the fits; 30 as 50 did
+    # with the edge search after it, whose starts the time spared pays for (20 lost a view
+    # of the demo's 108; docs/method.md).
+    evaluations: int = 30
     # Threads that share the searches from several starts (each start's search is
     # independent, its scores compiled and lock-free, so the result does not depend on
     # it); 0: torch's thread count, which `--workers` sets to the cores per worker.
@@ -83,10 +84,10 @@ class EdgeConfig:
     # them), in half the edge searches (docs/benchmarks.md).
     candidates: int = 3
     evaluations: int = 20
-    # Of the aligned starts (candidates and templates, up to 11), only this many best by
-    # the broad score get the broad search (0: all): 6 scored the LM-O development set as
-    # all 11 did, 4 lost poses (docs/benchmarks.md).
-    starts: int = 6
+    # Of the aligned starts (candidates and templates, up to 15), only this many best by
+    # the (shaded) broad score get the broad search (0: all): with 8 templates, 6 scored
+    # the LM-O development set as all 11 did; with 12 templates, 8 (docs/benchmarks.md).
+    starts: int = 8
     # Of those, only the starts whose broad score is at least this share of the best one's
     # get the broad search, and of the `keep` best searched only those within refine_share
     # of the best get the sharp one (0: all): a start or result further behind hardly ever
@@ -170,7 +171,10 @@ class TemplateConfig:
     scored on the photo's edges; the `candidates` best join the edge search's starts. They
     need a box; 0 candidates switches them off."""
 
-    candidates: int = 8
+    # 12 scored LM-O's detections 0.02 higher than 8 (with EdgeConfig.starts 8): with the
+    # shading in the ranking, a start in the true pose's basin now mostly wins, and the
+    # searches from the wrong ones seldom cross into it (docs/method.md).
+    candidates: int = 12
     views: int = 400
     rolls: int = 72
     points: int = 96
