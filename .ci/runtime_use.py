@@ -3,11 +3,12 @@ install command alone (no test extra), so that a package the tests bring but the
 fails to declare fails CI as it fails a new user.
 
 The demo at its smallest budget (render, train, export, evaluate), then `rgb2cad estimate`
-on the real photo in ../shared (where it is present), with a box and without, and the
-Python API with the region agreement off (the scorers' other path); then every
-compiled kernel of rgb2cad.geometry must have been compiled by them (numba's cache index in
-a folder of this run's own), so that a kernel whose compilation needs a missing package
-cannot go unnoticed.
+on the real photo in ../shared (where it is present), with a box, without, and with a
+detector's box and mask (`--detections`, which the shading needs), and the Python API
+with the region agreement off (the scorers' other path); then every compiled kernel of
+rgb2cad.geometry must have been compiled by them (numba's cache index in a folder of this
+run's own), so that a kernel whose compilation needs a missing package cannot go
+unnoticed.
 
 Usage: python .ci/runtime_use.py WORK_DIR   (with the venv's python, `rgb2cad` on PATH)
 """
@@ -55,6 +56,24 @@ print("api:", view["image"], result.object_id, result.ok)
 """
 
 
+def box_rle(height: int, width: int, x0: int, y0: int, x1: int, y1: int) -> dict:
+    """The COCO uncompressed run-length encoding (column-major, runs from a 0 run) of the
+    mask (height, width) that is 1 on [y0, y1) x [x0, x1): a detector's mask, as written."""
+    counts, value, run_length = [], 0, 0
+    for x in range(width):
+        for inside, length in ((False, y0), (True, y1 - y0), (False, height - y1)) \
+                if x0 <= x < x1 else ((False, height),):
+            if length == 0:
+                continue
+            if inside == bool(value):
+                run_length += length
+            else:
+                counts.append(run_length)
+                value, run_length = 1 - value, length
+    counts.append(run_length)
+    return {"counts": counts, "size": [height, width]}
+
+
 def compiled_kernels() -> list[str]:
     """'module.function-line' of every numba function defined in rgb2cad.geometry."""
     from numba.core.dispatcher import Dispatcher
@@ -90,7 +109,11 @@ def main(work: Path) -> None:
         common = ["-q", "estimate", str(photo), "--repo", str(demo / "repository.h5"),
                   "--model", str(demo / "run"), "--camera", str(work / "camera.json")]
         # Exit 1 is a pose not found: the demo's objects are not in this photo.
-        for extra in (["--bbox", "200,100,440,380"], []):
+        detections = work / "detections.json"
+        detections.write_text(json.dumps([{
+            "image": photo.name, "bbox": [200, 100, 240, 280], "score": 0.9,
+            "segmentation": box_rle(480, 640, 200, 100, 440, 380)}]))
+        for extra in (["--bbox", "200,100,440,380"], [], ["--detections", str(detections)]):
             line = run(common + extra, env, ok_codes=(0, 1)).strip().splitlines()[-1]
             result = json.loads(line)
             if "unexpected" in str(result.get("reason", "")):
