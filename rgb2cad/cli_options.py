@@ -77,7 +77,7 @@ def _stack(*options):
 # --template-candidates, shared by estimate and evaluate.
 HYPOTHESIS_OPTIONS = _stack(
     click.option(
-        "--view-hypotheses", type=click.IntRange(min=0), default=8, show_default=True,
+        "--view-hypotheses", type=click.IntRange(min=0), default=4, show_default=True,
         help="Besides the PnP on the matches of the most voted views, one PnP on each of this "
              "many most voted views alone."),
     click.option(

@@ -30,10 +30,11 @@ class MatchConfig:
     # dev-set or demo result beyond the spread (docs/benchmarks.md).
     local_optimisation: bool = False
     # Besides the PnP on the voted views' matches, one PnP on each of this many most voted
-    # views alone (for the pnp_candidates only).
-    view_hypotheses: int = 8
+    # views alone (for the pnp_candidates only): 8 scored LM-O's detections and the demo's
+    # views as 4 do, with the edge templates and searches after them (docs/benchmarks.md).
+    view_hypotheses: int = 4
     # RANSAC iterations of each view hypothesis: where a view's matches hold no consensus
-    # (another object, a wrong view) USAC runs them all, so fewer keep 9 PnPs cheap.
+    # (another object, a wrong view) USAC runs them all, so fewer keep the PnPs cheap.
     hypothesis_iterations: int = 300
 
 
