@@ -173,16 +173,23 @@ def region_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np
     return agreement ** config.region.power
 
 
+def shading_applies(features: PhotoFeatures, repo: ObjectRepository,
+                    config: EstimateConfig) -> bool:
+    """Whether the shading agreement applies: ShadingConfig.power above 0, a colour crop, a
+    detector's mask and an outline. Without a mask, occluders and the background inside a
+    silhouette count as the object, and the shading lost 0.08 Acc_pi/6 on LM-O's annotated
+    boxes."""
+    return (config.shading.power > 0 and features.crop is not None
+            and features.mask_crop is not None and len(repo.outline_faces) > 0)
+
+
 def shading_fit(features: PhotoFeatures, repo: ObjectRepository, cam_from_obj: np.ndarray,
                 config: EstimateConfig) -> float:
     """max(ShadingConfig.floor, shading agreement) ** power of a pose on the colour crop
     (geometry.shading), at ShadingConfig.side px (the model's depth drawn from repo's
-    outline) on the detector's mask; 1 where it does not apply (power 0, no mask, a depth
-    map, no outline): without a mask, occluders and the background inside a silhouette
-    count as the object, and the shading lost 0.08 Acc_pi/6 on LM-O's annotated boxes."""
+    outline) on the detector's mask; 1 where it does not apply (shading_applies)."""
     settings = config.shading
-    if (settings.power <= 0 or features.crop is None or features.mask_crop is None
-            or len(repo.outline_faces) == 0):
+    if not shading_applies(features, repo, config):
         return 1.0
     image, K, region = _shading_inputs(features, settings.side, settings.erode_px)
     depth = depth_map(repo.outline_vertices, repo.outline_faces, K, cam_from_obj,

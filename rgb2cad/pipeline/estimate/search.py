@@ -20,6 +20,7 @@ from rgb2cad.pipeline.estimate.scoring import (
     edge_scorer,
     hidden_edge_depth,
     region_fit,
+    shading_applies,
     shading_fit,
 )
 from rgb2cad.pipeline.estimate.workers import Workers, workers_for
@@ -147,9 +148,11 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
                                       angle=np.radians(5.0), shift=0.01)
         return Candidate(pose, score)
 
+    shading = shading_applies(features, repo, config)
+
     def shaded(poses_scores: list) -> list:
-        # Best first, times the shading agreement (ShadingConfig) where it is on.
-        if config.shading.power > 0:
+        # Best first, times the shading agreement (ShadingConfig) where it applies.
+        if shading:
             factors = workers.map(lambda ps: shading_fit(features, repo, ps[0], config),
                                   poses_scores)
             poses_scores = [(pose, score * f) for (pose, score), f in
@@ -161,10 +164,9 @@ def edge_search(features: PhotoFeatures, repo: ObjectRepository, edges: MeshEdge
         starts = starts[:settings.starts]
     starts = within_share(starts, settings.start_share)
     # A shaded start's score is not its broad score: the search then scores it anew.
-    known = config.shading.power <= 0
     found = workers.map(lambda pose_score: local_search(
         broad, pose_score[0], centre, settings.evaluations,
-        start_score=pose_score[1] if known else None)[:2], starts)
+        start_score=None if shading else pose_score[1])[:2], starts)
     found = shaded(found)
     results = workers.map(refined, within_share(found[:settings.keep], settings.refine_share))
     out = basin_winner(results, shaded([(c.cam_from_obj, c.fit) for c in results]),
