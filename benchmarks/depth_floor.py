@@ -13,7 +13,7 @@ edges place the object when the rotation is exactly right. Prints, for ours and 
 best placement, the depth's offset from the annotation (median of |offset| and signed) and
 the shift, and AR_MSSD of these estimates as they are, at the best placement's depth and at
 the annotated depth (their translation moved along its ray), which bounds what a depth fix
-alone could gain.
+alone could gain; then each object's median signed offsets.
 """
 
 from __future__ import annotations
