@@ -57,21 +57,16 @@ print("api:", view["image"], result.object_id, result.ok)
 
 
 def box_rle(height: int, width: int, x0: int, y0: int, x1: int, y1: int) -> dict:
-    """The COCO uncompressed run-length encoding (column-major, runs from a 0 run) of the
-    mask (height, width) that is 1 on [y0, y1) x [x0, x1): a detector's mask, as written."""
-    counts, value, run_length = [], 0, 0
-    for x in range(width):
-        for inside, length in ((False, y0), (True, y1 - y0), (False, height - y1)) \
-                if x0 <= x < x1 else ((False, height),):
-            if length == 0:
-                continue
-            if inside == bool(value):
-                run_length += length
-            else:
-                counts.append(run_length)
-                value, run_length = 1 - value, length
-    counts.append(run_length)
-    return {"counts": counts, "size": [height, width]}
+    """The COCO run-length encoding (compressed string, as detectors write it) of the mask
+    (height, width) that is 1 on [y0, y1) x [x0, x1), by pycocotools (a run-time
+    dependency)."""
+    import numpy as np
+    from pycocotools import mask as coco_mask
+
+    mask = np.zeros((height, width), np.uint8)
+    mask[y0:y1, x0:x1] = 1
+    rle = coco_mask.encode(np.asfortranarray(mask))
+    return {"counts": rle["counts"].decode(), "size": [height, width]}
 
 
 def compiled_kernels() -> list[str]:

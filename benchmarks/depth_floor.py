@@ -22,7 +22,7 @@ import numpy as np
 from real import flow_parser, prepared
 from tqdm import tqdm
 
-from rgb2cad.geometry.bop_metrics import MSSD_THRESHOLDS, mssd
+from rgb2cad.geometry.bop_metrics import MSSD_THRESHOLDS, average_recall, mssd
 from rgb2cad.geometry.pose_search import moved_along_ray
 from rgb2cad.pipeline.estimate import EstimateConfig
 from rgb2cad.pipeline.estimate.detections import decode_rle
@@ -56,9 +56,11 @@ def best_placement(score, cam_from_obj: np.ndarray, centre: np.ndarray,
                  for b in (-1, 0, 1) for c in (-0.005, -0.0025, 0.0, 0.0025, 0.005)])
 
 
-def _recall(errors: list[float]) -> float:
-    e = np.asarray(errors)
-    return float(np.mean([(e < t).mean() for t in MSSD_THRESHOLDS])) if len(e) else np.nan
+def _recall(errors: np.ndarray) -> float:
+    """AR_MSSD (bop_metrics.average_recall) of one estimate per target, errors (N,) of the
+    diameter."""
+    return average_recall([(np.array([[e]]), np.ones(1), 1) for e in errors],
+                          MSSD_THRESHOLDS, len(errors))
 
 
 def _depths(row, model, repos, outlines: OutlineCache, protocol: BopProtocol,
